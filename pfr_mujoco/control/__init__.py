@@ -1,0 +1,1 @@
+"""Control: the LTV-MPC path tracker and the longitudinal speed loop."""

@@ -1,0 +1,1 @@
+"""Planning: potential fields, fuzzy fusion, and the path-generation MPC planners."""
