@@ -1,0 +1,110 @@
+"""Command line: ``pfr-mujoco run | check | compare | maneuver | vehicle | bench``.
+
+Exit codes: 0 pass, 1 verdict failure, 2 invalid input, 3 simulation/solver fault, 4 I/O error,
+130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from . import __version__
+
+EXIT_PASS = 0
+EXIT_VERDICT = 1
+EXIT_INVALID = 2
+EXIT_FAULT = 3
+EXIT_IO = 4
+EXIT_INTERRUPTED = 130
+
+
+def _cmd_vehicle(args: argparse.Namespace) -> int:
+    from .vehicle import VehicleParams, validate_mu
+
+    params = VehicleParams()
+    mu = validate_mu(args.mu)
+    summary = params.summary_json(mu)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for k, val in summary.items():
+            print(f"{k:36s} {val}")
+    return EXIT_PASS
+
+
+def _cmd_maneuver(args: argparse.Namespace) -> int:
+    from .maneuvers import run_maneuver
+    from .vehicle import VehicleParams
+
+    amplitude = None if args.amplitude_deg is None else math.radians(args.amplitude_deg)
+    vehicle = VehicleParams()
+    if args.tyre:
+        vehicle = vehicle.replace(tyre=vehicle.tyre.__class__(law=args.tyre))
+    print(
+        f"{args.name}: {args.speed_kmh:.1f} km/h, mu {args.mu}, "
+        f"amplitude {args.amplitude_deg if args.amplitude_deg is not None else 'default'} deg "
+        f"(road wheel), tyre {vehicle.tyre.law}",
+        file=sys.stderr,
+    )
+    res = run_maneuver(args.name, speed=args.speed_kmh / 3.6, amplitude=amplitude, mu=args.mu,
+                       vehicle=vehicle)
+    if args.trace:
+        res.write_csv(args.trace)
+        print(f"trace: {args.trace} ({len(res.trace['t'])} rows)", file=sys.stderr)
+    width = max(len(k) for k in res.summary)
+    for k, val in res.summary.items():
+        shown = f"{val:.4f}" if isinstance(val, float) else str(val)
+        print(f"{k:{width}s}  {shown}")
+    if args.json:
+        print(json.dumps(res.summary))
+    return EXIT_PASS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .maneuvers import MANEUVERS
+
+    p = argparse.ArgumentParser(prog="pfr-mujoco", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"pfr-mujoco {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    v = sub.add_parser("vehicle", help="print the vehicle parameter set (SI)")
+    v.add_argument("--json", action="store_true", help="print JSON")
+    v.add_argument("--mu", type=float, default=0.85, help="road friction coefficient [-]")
+    v.set_defaults(func=_cmd_vehicle)
+
+    m = sub.add_parser("maneuver", help="open-loop handling manoeuvre on the MuJoCo plant")
+    m.add_argument("name", choices=MANEUVERS)
+    m.add_argument("--speed-kmh", type=float, required=True, help="entry speed [km/h]")
+    m.add_argument("--amplitude-deg", type=float, default=None,
+                   help="road-wheel steer amplitude [deg] (steering wheel = 16 x this)")
+    m.add_argument("--mu", type=float, default=0.85, help="road friction coefficient [-]")
+    m.add_argument("--tyre", choices=("fiala", "linear", "pacejka"), default=None, help="tyre law")
+    m.add_argument("--trace", default=None, help="write the time trace to this CSV file")
+    m.add_argument("--json", action="store_true", help="also print the summary as one JSON line")
+    m.set_defaults(func=_cmd_maneuver)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .vehicle import ParameterError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ParameterError as exc:
+        print(f"pfr-mujoco: invalid input: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+    except OSError as exc:
+        print(f"pfr-mujoco: I/O error: {exc}", file=sys.stderr)
+        return EXIT_IO
+    except KeyboardInterrupt:
+        print("pfr-mujoco: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
