@@ -63,6 +63,24 @@ def _cmd_maneuver(args: argparse.Namespace) -> int:
     return EXIT_PASS
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .sim.runner import OutputError, run_scenario, summary_line
+
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-{args.planner}"
+    print(f"running {args.scenario} with planner {args.planner} -> {out}/", file=sys.stderr)
+    try:
+        res = run_scenario(args.scenario, planner=args.planner, out=out,
+                           overrides=tuple(args.set or ()), record=not args.no_record)
+    except OutputError as exc:
+        print(f"pfr-mujoco: I/O error: {exc}", file=sys.stderr)
+        return EXIT_IO
+    print(summary_line(res.verdict))
+    print(f"verdict: {out / 'verdict.json'}")
+    return res.exit_code
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .maneuvers import MANEUVERS
 
@@ -85,6 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--trace", default=None, help="write the time trace to this CSV file")
     m.add_argument("--json", action="store_true", help="also print the summary as one JSON line")
     m.set_defaults(func=_cmd_maneuver)
+
+    r = sub.add_parser("run", help="run a scenario headless and write a verdict")
+    r.add_argument("scenario", help="scenario TOML file (see scenarios/)")
+    r.add_argument("--planner", default="pfr", help="planner: pfr (default)")
+    r.add_argument("--out", default=None, help="output directory (default runs/SCENARIO-PLANNER)")
+    r.add_argument("--no-record", action="store_true", help="do not write the Rerun recording")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. --set ego.speed=25 (repeatable)")
+    r.set_defaults(func=_cmd_run)
     return p
 
 

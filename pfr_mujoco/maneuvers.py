@@ -51,7 +51,7 @@ class ManeuverResult:
             w = csv.writer(f)
             w.writerow(COLUMNS)
             cols = [self.trace[c] for c in COLUMNS]
-            for row in zip(*cols):
+            for row in zip(*cols, strict=True):
                 w.writerow([repr(float(x)) for x in row])
 
 

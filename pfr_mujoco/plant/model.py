@@ -215,7 +215,8 @@ def build_xml(
     lay = mass_layout(v)
     susp = suspension_rates(v)
     corners = "".join(
-        _corner_xml(v, c, f, lft, susp) for c, f, lft in zip(names.CORNERS, names.FRONT, names.LEFT)
+        _corner_xml(v, c, f, lft, susp)
+        for c, f, lft in zip(names.CORNERS, names.FRONT, names.LEFT, strict=True)
     )
     body_len = v.length
     body_cx = (v.a + v.front_overhang - (v.b + v.rear_overhang)) / 2

@@ -121,8 +121,9 @@ class Plant:
         self._steer_qpos = np.array(
             [m.jnt_qposadr[ident(m, ob.mjOBJ_JOINT, names.steer_joint(c))] for c in ("fl", "fr")]
         )
-        self._steer_act = np.array([ident(m, ob.mjOBJ_ACTUATOR, names.steer_actuator(c)) for c in ("fl", "fr")])
-        self._torque_act = np.array([ident(m, ob.mjOBJ_ACTUATOR, names.torque_actuator(c)) for c in names.CORNERS])
+        act = ob.mjOBJ_ACTUATOR
+        self._steer_act = np.array([ident(m, act, names.steer_actuator(c)) for c in ("fl", "fr")])
+        self._torque_act = np.array([ident(m, act, names.torque_actuator(c)) for c in names.CORNERS])
         self._mocap = m.body_mocapid[ident(m, ob.mjOBJ_BODY, names.OBSTACLE_BODY)]
         self._obstacle_geom = ident(m, ob.mjOBJ_GEOM, names.OBSTACLE_GEOM)
         self._ground_geom = ident(m, ob.mjOBJ_GEOM, names.GROUND_GEOM)
@@ -247,7 +248,8 @@ class Plant:
         """
         v = self.vehicle
         if not (math.isfinite(steer) and math.isfinite(wheel_torque)):
-            raise SimulationDiverged(self.data.time, f"non-finite command steer={steer}, torque={wheel_torque}")
+            raise SimulationDiverged(self.data.time,
+                                     f"non-finite command steer={steer}, torque={wheel_torque}")
         self._steer_target = min(max(steer, -v.max_steer), v.max_steer)
         if wheel_torque >= 0:
             self._wheel_torque = min(wheel_torque, v.max_drive_torque) * self._drive_split
@@ -376,7 +378,8 @@ class Plant:
         return VehicleState(
             t=float(d.time), x=float(pos[0]), y=float(pos[1]), yaw=yaw,
             vx=vx, vy=vy, yaw_rate=float(angvel[2]),
-            sideslip=math.atan2(vy, vx) if abs(vx) > 1e-6 else 0.0,
+            # sideslip is undefined at standstill: 0 below 0.5 m/s
+            sideslip=math.atan2(vy, vx) if math.hypot(vx, vy) > 0.5 else 0.0,
             speed=math.hypot(vel[0], vel[1]),
             ax=c * acc[0] + s * acc[1], ay=-s * acc[0] + c * acc[1],
             steer=steer, roll=roll, pitch=pitch,

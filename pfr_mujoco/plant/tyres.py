@@ -67,7 +67,9 @@ class TyreLaw:
             (Fx, Fy, dFx_dkappa) in the tyre frame [N, N, N].
         """
         fz = np.maximum(np.asarray(fz, dtype=float), 0.0)
-        demand = c_kappa * np.asarray(kappa, dtype=float) - 1j * (c_alpha * np.asarray(tan_alpha, dtype=float))
+        kappa = np.asarray(kappa, dtype=float)
+        tan_alpha = np.asarray(tan_alpha, dtype=float)
+        demand = c_kappa * kappa - 1j * (c_alpha * tan_alpha)
         f, k = self.combined(fz, demand, mu, c_alpha)
         return f.real, f.imag, c_kappa * k
 
