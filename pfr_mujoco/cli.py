@@ -81,6 +81,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return res.exit_code
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from .record.check import check_main
+
+    return check_main(args.recording, args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .maneuvers import MANEUVERS
 
@@ -112,6 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key, e.g. --set ego.speed=25 (repeatable)")
     r.set_defaults(func=_cmd_run)
+
+    c = sub.add_parser("check", help="recompute the verdict of a recording (run.rrd)")
+    c.add_argument("recording", help="a run.rrd written by pfr-mujoco run")
+    c.add_argument("--json", default=None, metavar="OUT", help="also write the verdict JSON here")
+    c.set_defaults(func=_cmd_check)
     return p
 
 

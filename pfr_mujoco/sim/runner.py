@@ -108,8 +108,17 @@ def run_scenario(path, *, planner: str = "pfr", out: Path | None = None,
         signal.signal(signal.SIGTERM, on_term)
     except ValueError:  # not in the main thread
         old_term = None
+    recorder = None
+    if record and out_dir is not None:
+        from ..record.recorder import Recorder  # only record/ imports rerun
+
+        recorder = Recorder(out_dir / "run.rrd", scenario=sc, planner=planner)
     try:
-        outcome = loop.run(progress=on_progress)
+        outcome = loop.run(progress=on_progress, sink=recorder)
+    except BaseException as exc:
+        if recorder is not None:
+            recorder.abort(reason=f"{type(exc).__name__}: {exc}")
+        raise
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
@@ -117,6 +126,11 @@ def run_scenario(path, *, planner: str = "pfr", out: Path | None = None,
             print(file=sys.stderr)
     verdict = verdict_from_trace(outcome.trace, safe_distance=sc.checks.safe_distance,
                                  rho_limit=sc.checks.rho_limit, status=outcome.fault)
+    if recorder is not None:
+        try:
+            recorder.close(outcome.trace, verdict)
+        except OSError as exc:
+            raise OutputError(f"cannot write {out_dir / 'run.rrd'}: {exc}") from exc
     if outcome.message:
         verdict["message"] = outcome.message
     verdict["scenario_file"] = str(path)
