@@ -19,7 +19,7 @@ from ..config import Scenario
 from ..control.speed import SpeedController
 from ..control.tracker import PathTracker, ReferencePath, TrackerParams
 from ..envelope import Envelope
-from ..planning.mpc import ObstacleState, Plan, braking_plan, shifted
+from ..planning.mpc import ObstacleState, Plan, PlannerParams, braking_plan, shifted
 from ..planning.pfr import EgoGlobal, make_planner
 from ..plant.model import ObstacleGeometry, RoadGeometry
 from ..plant.obstacle import ObstacleProfile
@@ -139,10 +139,13 @@ class ClosedLoop:
         self.planner = planner if not isinstance(planner, str) else make_planner(
             planner, vehicle=sc.vehicle, mu=sc.mu, envelope=self.envelope)
         self.planner_name = getattr(self.planner, "name", str(planner))
+        mpc = getattr(self.planner, "mpc", None)
+        self.planner_params = mpc.params if mpc is not None else PlannerParams()
         self.tracker = PathTracker(sc.vehicle, tracker_params)
         self.speed = SpeedController(sc.vehicle)
-        half_w = sc.vehicle.width / 2 + sc.road.edge_margin
-        self.road_bounds = (sc.road.y_right + half_w, sc.road.y_left - half_w)
+        # Road edges less the margin; the planner insets them by half the car width itself.
+        m = sc.road.edge_margin
+        self.road_bounds = (sc.road.y_right + m, sc.road.y_left - m)
 
     # ---- one planning step with the fallback ladder ---------------------------------------
     def _plan(self, t: float, st: VehicleState, meas: ObstacleState | None, trace: Trace) -> None:
@@ -171,7 +174,7 @@ class ClosedLoop:
                 source, fallback = "shifted", 1
             else:
                 state = [ego.X, ego.Y, ego.Xdot, ego.Ydot]
-                self._plan_obj = braking_plan(state, self.scenario.mu, self.planner.mpc.params)
+                self._plan_obj = braking_plan(state, self.scenario.mu, self.planner_params)
                 source, fallback = "braking", 2
             self._plan_t0 = t
             trace.event(t, "fallback", f"planner failed ({reason}); using the {source} plan")
@@ -214,7 +217,15 @@ class ClosedLoop:
     # ---- the run ----------------------------------------------------------------------------
     def run(self, *, progress: Callable[[float, float], None] | None = None,
             sink=None, seed: int | None = None) -> RunOutcome:
-        """Run the scenario to its end (or to a fault / interruption) and return the trace."""
+        """Run the scenario to its end (or to a fault / interruption) and return the trace.
+
+        Args:
+            progress: called as ``progress(t, duration)`` every planning step.
+            sink: a recorder; ``sink.on_plan(trace, i, loop)`` is called after planning step i
+                (its row, plan and events are in ``trace``; ``loop`` gives the planner, envelope,
+                plant and scenario). Finishing the sink is the caller's job.
+            seed: overrides the scenario's seed.
+        """
         sc = self.scenario
         seed = sc.seed if seed is None else seed
         trace = Trace(meta={"scenario": sc.name, "planner": self.planner_name, "seed": seed,
@@ -248,6 +259,8 @@ class ClosedLoop:
                     if meas is not None and perception.detection_time == t:
                         trace.event(t, "detection", f"obstacle detected at {st.x:.1f} m")
                     self._plan(t, st, meas, trace)
+                    if sink is not None:
+                        sink.on_plan(trace, len(trace.plan_xy) - 1, self)
                     if progress is not None:
                         progress(t, sc.sim.duration)
                 p = self._plan_obj
