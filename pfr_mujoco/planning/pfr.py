@@ -44,15 +44,35 @@ class FieldReadout:
     rho: float
 
 
+def footprint_keepout(vehicle: VehicleParams, obstacle_size: tuple[float, float]) -> tuple[float, float]:
+    """Semi-axes (along, across the obstacle heading) of the elliptical keep-out [m].
+
+    [ours] The paper treats the cars as points with a 2 m safe distance; with 4.8 m x 1.85 m car
+    bodies a 2 m centre distance still lets them overlap. The keep-out is the smallest ellipse of
+    the Minkowski box's aspect that contains it: semi-axes sqrt(2) (L_ego + L_obs) / 2 and
+    sqrt(2) (W_ego + W_obs) / 2 (6.8 m and 2.6 m for two sedans). Outside it the bodies cannot touch
+    (at equal headings) and the centre distance exceeds the safe distance.
+    """
+    length, width = obstacle_size
+    return (math.sqrt(2) * (vehicle.length + length) / 2, math.sqrt(2) * (vehicle.width + width) / 2)
+
+
 class PFRPlanner:
     """PFR-BPPS: potential velocity field + potential stability field, fuzzy fusion, MPC."""
 
     name = "pfr"
 
     def __init__(self, *, vehicle: VehicleParams, mu: float, envelope: Envelope,
+                 obstacle_size: tuple[float, float] = (4.8, 1.85),
                  planner_params: PlannerParams | None = None,
                  field_params: fields.FieldParams | None = None):
-        self.field_params = field_params or fields.FieldParams()
+        keepout = footprint_keepout(vehicle, obstacle_size)
+        if planner_params is None:
+            planner_params = PlannerParams(keepout=keepout)
+        if field_params is None:
+            # The velocity obstacle uses the keep-out's lateral semi-axis as its radius.
+            field_params = fields.FieldParams(safe_distance=keepout[1])
+        self.field_params = field_params
         self.field_params.validate()
         self.envelope = envelope
         self.fusion = FuzzyFusion(self.field_params)

@@ -137,7 +137,8 @@ class ClosedLoop:
         self.plant = build_plant(sc)
         self.envelope = Envelope.from_vehicle(sc.vehicle, mu=sc.mu)
         self.planner = planner if not isinstance(planner, str) else make_planner(
-            planner, vehicle=sc.vehicle, mu=sc.mu, envelope=self.envelope)
+            planner, vehicle=sc.vehicle, mu=sc.mu, envelope=self.envelope,
+            obstacle_size=(sc.obstacle.length, sc.obstacle.width))
         self.planner_name = getattr(self.planner, "name", str(planner))
         mpc = getattr(self.planner, "mpc", None)
         self.planner_params = mpc.params if mpc is not None else PlannerParams()
