@@ -121,3 +121,17 @@ def test_short_scenario_through_the_real_loop_passes():
     assert v["fallback_steps"] == 0
     assert v["status"] == "PASS", v
     assert v["min_distance_m"] > 2.0
+
+
+def test_a_collision_ends_the_run_shortly_after_and_is_the_verdict():
+    from pfr_mujoco.checks import verdict_from_trace
+
+    # The planner never sees the oncoming car (1 m trigger distance): a head-on crash.
+    sc = load_scenario("scenarios/paper_test2.toml", ["perception.trigger_distance=1.0"])
+    out = ClosedLoop(sc).run()
+    tr = out.trace
+    assert out.fault is None
+    t_hit = next(e[0] for e in tr.events if e[1] == "collision")
+    assert tr.samples["t"][-1] <= t_hit + 0.25 + 0.06
+    v = verdict_from_trace(tr, safe_distance=sc.checks.safe_distance)
+    assert v["status"] == "COLLISION" and v["collided"] and v["min_clearance_m"] == 0.0

@@ -30,6 +30,9 @@ MAX_SHIFTED = 3
 """Planning steps served by the shifted previous plan before the loop brakes [-]."""
 RECORD_DT = 0.01
 """Trace sampling interval of the vehicle state [s]."""
+POST_COLLISION_TIME = 0.25
+"""A run ends this long after the bodies first touch [s]: the obstacle is kinematic (infinite
+mass), so what follows a crash is not physical and can make the solver diverge."""
 
 
 class RateError(ValueError):
@@ -284,11 +287,18 @@ class ClosedLoop:
                 for _ in range(self.n_track // self.n_sample):
                     self.plant.step(self.n_sample)
                     self._sample(trace, perception)
-                if self.plant.collided and not any(e[1] == "collision" for e in trace.events):
-                    trace.event(self.plant.collision_time, "collision", "ego touched the obstacle")
+                if self.plant.collided:
+                    if not any(e[1] == "collision" for e in trace.events):
+                        trace.event(self.plant.collision_time, "collision", "ego touched the obstacle")
+                    if self.plant.time >= self.plant.collision_time + POST_COLLISION_TIME:
+                        trace.event(self.plant.time, "end", "run ended after the collision")
+                        break
         except SimulationDiverged as exc:
-            outcome.fault, outcome.message = "SIM_DIVERGED", str(exc)
-            trace.event(exc.time, "fault", str(exc))
+            if self.plant.collided:  # the crash into the kinematic obstacle, not a plant fault
+                trace.event(exc.time, "end", f"run ended after the collision: {exc}")
+            else:
+                outcome.fault, outcome.message = "SIM_DIVERGED", str(exc)
+                trace.event(exc.time, "fault", str(exc))
         except KeyboardInterrupt:
             outcome.fault, outcome.message = "INTERRUPTED", f"interrupted at t = {self.plant.time:.3f} s"
             trace.event(self.plant.time, "interrupted", outcome.message)
