@@ -60,6 +60,14 @@ class ObstacleProfile:
             return x_t0 + v0 * tau + 0.5 * acc * tau * tau, v0 + acc * tau
         return x_t0 + 0.5 * (v0 + v1) * dur + v1 * (t - t0 - dur), v1
 
+    def pose(self, t: float) -> tuple[float, float, float]:
+        """(x, y, yaw) at time t: the cheap path the plant calls every physics step."""
+        if t <= self.speed_change_start and t <= self.lane_change_start:
+            x = self.x0 + self.speed * t
+            return x, self.y0, (0.0 if self.speed >= 0 else math.pi)
+        s = self.state(t)
+        return s.x, s.y, s.yaw
+
     def state(self, t: float) -> ObstacleState:
         """The obstacle's state at time t [s]."""
         x, vx = self._x_and_vx(t)

@@ -166,6 +166,9 @@ class Plant:
         self._qfrc_applied = d.qfrc_applied
         self._dof_damping = m.dof_damping
         self._xfrc_chassis = d.xfrc_applied[self._chassis_body]
+        self._mocap_pos = d.mocap_pos[self._mocap]
+        self._mocap_quat = d.mocap_quat[self._mocap]
+        self._obstacle_yaw = math.nan
         lo_t, lo_s = int(self._torque_act.min()), int(self._steer_act.min())
         assert list(self._torque_act) == list(range(lo_t, lo_t + 4))
         assert list(self._steer_act) == [lo_s, lo_s + 1]
@@ -235,6 +238,7 @@ class Plant:
         self.collided = False
         self.collision_time: float | None = None
         self.warnings: list[str] = []
+        self._obstacle_yaw = math.nan
         self._move_obstacle(0.0)
         mujoco.mj_forward(m, d)
         mjwarnings.drain()
@@ -260,13 +264,15 @@ class Plant:
 
     # ---- the physics step ---------------------------------------------------------------
     def _move_obstacle(self, t: float) -> None:
-        d = self.data
+        pos, quat = self._mocap_pos, self._mocap_quat
         if self.obstacle_profile is None:
-            d.mocap_pos[self._mocap] = (1.0e4, 0.0, 0.0)
+            pos[0], pos[1] = 1.0e4, 0.0
             return
-        s = self.obstacle_profile.state(t)
-        d.mocap_pos[self._mocap] = (s.x, s.y, 0.0)
-        d.mocap_quat[self._mocap] = (math.cos(s.yaw / 2), 0.0, 0.0, math.sin(s.yaw / 2))
+        x, y, yaw = self.obstacle_profile.pose(t)
+        pos[0], pos[1] = x, y
+        if yaw != self._obstacle_yaw:
+            quat[0], quat[3] = math.cos(yaw / 2), math.sin(yaw / 2)
+            self._obstacle_yaw = yaw
 
     def _step_once(self) -> None:
         m, d = self.model, self.data
