@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pfr_mujoco.config import load_scenario
 from pfr_mujoco.plant.obstacle import ObstacleState as TrueObstacle
@@ -135,3 +137,28 @@ def test_a_collision_ends_the_run_shortly_after_and_is_the_verdict():
     assert tr.samples["t"][-1] <= t_hit + 0.25 + 0.06
     v = verdict_from_trace(tr, safe_distance=sc.checks.safe_distance)
     assert v["status"] == "COLLISION" and v["collided"] and v["min_clearance_m"] == 0.0
+
+
+@settings(max_examples=4, deadline=None)
+@given(st.dictionaries(st.integers(0, 14), st.sampled_from(["nan", "infeasible", "raise"]),
+                       max_size=8))
+def test_random_solver_faults_keep_commands_finite_and_bounded(failures):
+    loop = _loop(["sim.duration=1.5"])
+    loop.planner = FailingPlanner(loop.planner, failures)
+    out = loop.run()
+    s = out.trace.samples
+    v = loop.scenario.vehicle
+    assert out.fault is None
+    assert np.isfinite(s["steer_cmd"]).all() and np.isfinite(s["wheel_torque"]).all()
+    assert np.max(np.abs(s["steer_cmd"])) <= v.max_steer + 1e-12
+    assert -v.max_brake_torque <= np.min(s["wheel_torque"])
+    assert np.max(s["wheel_torque"]) <= v.max_drive_torque
+    # every injected failure is a fallback step, and 4+ in a row reach the braking plan
+    src = out.trace.plan_source
+    for k in failures:
+        assert src[k] in ("shifted", "braking")
+    run = 0
+    for k, source in enumerate(src):
+        run = run + 1 if k in failures else 0
+        if run > 3:
+            assert source == "braking"
