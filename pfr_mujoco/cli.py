@@ -88,7 +88,9 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .compare import register as register_compare
     from .maneuvers import MANEUVERS
+    from .planning.pfr import PLANNERS
 
     p = argparse.ArgumentParser(prog="pfr-mujoco", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"pfr-mujoco {__version__}")
@@ -112,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario headless and write a verdict")
     r.add_argument("scenario", help="scenario TOML file (see scenarios/)")
-    r.add_argument("--planner", default="pfr", help="planner: pfr (default)")
+    r.add_argument("--planner", default="pfr", choices=PLANNERS,
+                   help="planner: pfr (PFR-BPPS, default), pf_mp, mb_mp")
     r.add_argument("--out", default=None, help="output directory (default runs/SCENARIO-PLANNER)")
     r.add_argument("--no-record", action="store_true", help="do not write the Rerun recording")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -123,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("recording", help="a run.rrd written by pfr-mujoco run")
     c.add_argument("--json", default=None, metavar="OUT", help="also write the verdict JSON here")
     c.set_defaults(func=_cmd_check)
+
+    register_compare(sub)
     return p
 
 

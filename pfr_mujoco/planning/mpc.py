@@ -9,7 +9,9 @@ input ``u = [a_x, a_y, s_1..s_n]`` with one distance slack per obstacle slot. Ex
 Cost over j = 1..p: ``c4 U(j) + W (Y - Y_ref)^2 + Q (Xdot - v_ref)^2 + w_ydot Ydot^2``, plus
 over the inputs ``r_u |a|^2 + r_du |a - a_prev|^2 / T^2 + l1 s + l2 s^2``. Constraints: friction
 circle, a_x bounds, course ``|Ydot| <= tan(psi_max) Xdot``, road edges on Y (inset by half the car
-width), soft distance ``D >= R`` to every active predicted obstacle.
+width), soft distance ``D >= R`` to every active predicted obstacle (``distance_model``
+"deterministic"), or its moment-based chance-constrained form for an obstacle position whose
+covariance grows over the horizon ("chance", the MB-MP baseline).
 
 The NLP is built once (SX); obstacles, penalty parameters and references are NLP parameters.
 Solves are warm-started from the shifted previous solution; a guess that runs through an active
@@ -36,13 +38,25 @@ import casadi as ca
 import numpy as np
 
 from ..vehicle import G, ParameterError, VehicleParams, validate_mu
-from .penalties import IAX, IAY, IVX, IVY, IX, IY, NoPenalty, ObstacleStage, StagePenalty
+from .penalties import (
+    IAX,
+    IAY,
+    IVX,
+    IVY,
+    IX,
+    IY,
+    NoPenalty,
+    ObstacleStage,
+    StagePenalty,
+    cantelli_clearance,
+)
 
 NX = 6
 """Number of MPC states [X, Y, Xdot, Ydot, ax_prev, ay_prev]."""
 N_OBS_FIELDS = 5
 """Predicted obstacle entries per stage: X, Y, Xdot, Ydot, yaw."""
 SOLVERS = ("fatrop", "ipopt")
+DISTANCE_MODELS = ("deterministic", "chance")
 _V_BOX = 200.0
 """Loose box on the predicted velocities [m/s] and carried accelerations [m/s^2]."""
 
@@ -83,6 +97,20 @@ class PlannerParams:
     keepout: tuple[float, float] | None = None
     """Semi-axes (along the obstacle's heading, lateral) of an elliptical keep-out around each
     obstacle that replaces the circle of radius ``safe_distance`` (ours, not the paper's) [m]."""
+    distance_model: str = "deterministic"
+    """"deterministic": clearance to the keep-out (or circle) of the predicted obstacle >= 0;
+    "chance" (MB-MP): Cantelli's bound on the first two moments of ``g = |d~|^2 - 1`` (keep-out)
+    or ``D^2 - R^2`` (circle) for an obstacle position ~ N(prediction, var(t) I), see
+    :func:`~pfr_mujoco.planning.penalties.cantelli_clearance`. The three fields below are read
+    only by "chance"."""
+    risk_level: float = 0.05
+    """Collision risk level Delta of the chance constraint (Cantelli factor sqrt(19) = 4.36) [-]."""
+    obstacle_sigma0: tuple[float, float] = (0.2, 0.2)
+    """Standard deviations of the obstacle position now, along and across its heading [m]."""
+    obstacle_sigma_rate: tuple[float, float] = (0.5, 0.1)
+    """Standard deviations of the obstacle velocity along and across its heading, so that the
+    position variances grow as ``var(t) = sigma0^2 + (sigma_rate t)^2`` over the horizon
+    (constant-velocity propagation) [m/s]."""
     slack_linear: float = 1.0e3
     """Exact-penalty weight of the distance slack [1/m]."""
     slack_quadratic: float = 1.0e2
@@ -135,6 +163,16 @@ class PlannerParams:
                                  f"{self.keepout!r}")
         if not self.road_y_min < self.road_y_max:
             raise ParameterError("planner.road_y_min must be below planner.road_y_max")
+        if self.distance_model not in DISTANCE_MODELS:
+            raise ParameterError(f"planner.distance_model must be one of {DISTANCE_MODELS}, got "
+                                 f"{self.distance_model!r}")
+        if not 0.0 < self.risk_level < 1.0:
+            raise ParameterError(f"planner.risk_level must be in (0, 1), got {self.risk_level!r}")
+        for name in ("obstacle_sigma0", "obstacle_sigma_rate"):
+            v = getattr(self, name)
+            if not (len(v) == 2 and all(math.isfinite(x) and x >= 0 for x in v)):
+                raise ParameterError(f"planner.{name} must be two standard deviations >= 0 "
+                                     f"(along, across the obstacle heading), got {v!r}")
         if self.solver not in SOLVERS:
             raise ParameterError(f"planner.solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.fallback_solver not in (None, *SOLVERS):
@@ -428,7 +466,8 @@ class PathPlanner:
                 # Distance at the *next* position, so that the slack u_k stays in this stage.
                 for i, ob in enumerate(self._obstacles_at(k + 1, P)):
                     s = u[2 + i]
-                    rows.append(ob.active * self._clearance(x_next[IX], x_next[IY], ob) + s)
+                    margin = self._distance_margin(x_next[IX], x_next[IY], ob, (k + 1) * T)
+                    rows.append(ob.active * margin + s)
                     lo.append(0.0)
                     hi.append(inf)
                     J += p.slack_linear * s + p.slack_quadratic * s * s
@@ -469,6 +508,22 @@ class PathPlanner:
         c, sn = xp.cos(ob.yaw), xp.sin(ob.yaw)
         dx, dy = (c * dX + sn * dY) / a_k, (-sn * dX + c * dY) / b_k
         return b_k * (xp.sqrt(dx * dx + dy * dy + 1e-9) - 1.0)
+
+    def obstacle_variance(self, t):
+        """(along, across) obstacle position variances at prediction time t [s], each
+        ``sigma0^2 + (sigma_rate t)^2`` [m^2] (chance model)."""
+        p = self.params
+        return tuple(s0**2 + (sr * t) ** 2
+                     for s0, sr in zip(p.obstacle_sigma0, p.obstacle_sigma_rate, strict=True))
+
+    def _distance_margin(self, X, Y, ob, t: float, xp=ca):
+        """The distance row's margin (>= 0 when satisfied) at prediction time t [m]."""
+        p = self.params
+        if p.distance_model == "deterministic":
+            return self._clearance(X, Y, ob, xp)
+        return cantelli_clearance(X - ob.p[0], Y - ob.p[1], ob.yaw, self.obstacle_variance(t),
+                                  risk=p.risk_level, keepout=p.keepout,
+                                  safe_distance=p.safe_distance, xp=xp)
 
     def _make_solver(self, name: str, nlp: dict, structure: dict, *, warm: bool = False,
                      jit: bool = True):
@@ -576,7 +631,8 @@ class PathPlanner:
             pred = pred.reshape(n + 1, N_OBS_FIELDS)
             X, Y = guess[iX + IX], guess[iX + IY]
             ob = ObstacleStage(p=pred[:, 0:2].T, v=pred[:, 2:4].T, yaw=pred[:, 4], active=1.0)
-            hits = np.flatnonzero(self._clearance(X, Y, ob, np)[1:] < 0.0) + 1
+            margin = self._distance_margin(X, Y, ob, T * np.arange(n + 1), np)
+            hits = np.flatnonzero(margin[1:] < 0.0) + 1
             if hits.size == 0:
                 continue
             k = int(hits[0])

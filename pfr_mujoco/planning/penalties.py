@@ -4,7 +4,9 @@ A penalty is a stage cost ``U(k)`` built symbolically (CasADi SX or MX) from one
 state, its acceleration and the predicted obstacle states at that stage. The MPC multiplies it by
 its field weight ``c4`` and sums it over the horizon. The same planner machinery thus serves
 PFR-BPPS (:class:`PFRPenalty`), the PF-MP baseline (:class:`GaussianPenalty`) and the field-free
-MB-MP baseline (:class:`NoPenalty`).
+MB-MP baseline (:class:`NoPenalty`). PF-MP adds lane ridges (:class:`LaneLinePenalty`, summed with
+:class:`SumPenalty`); MB-MP's moment-based collision chance constraint (:func:`cantelli_clearance`)
+lives here too, as a function the MPC uses for its distance rows.
 
 Every obstacle term is multiplied by the obstacle's ``active`` flag (0 before detection), so an
 inactive obstacle contributes exactly zero, value and derivatives.
@@ -186,3 +188,127 @@ class PFRPenalty:
         rho = f.rho_sx(v_x, v_y, r, self.envelope, fp)
         u_s = f.stability_field_sx(rho, fp)
         return (1.0 - none_active) * f.fused_field_sx(u_v, u_s, theta[0], fp)
+
+
+@dataclass(frozen=True)
+class LaneLinePenalty:
+    """Gaussian ridges on the lane markings (the lane term of PF-MP, Rasekhipour et al. 2017).
+
+    ``U = A sum_l exp(-(Y - Y_l)^2 / (2 sigma^2))``: crossing a marking costs a little, so the
+    planner prefers lane centres. Independent of the obstacles (it also acts before detection;
+    at the lane centre it is ``A exp(-(w/2)^2 / (2 sigma^2))``, 2e-3 A for w = 3.5 m, sigma 0.5 m).
+    """
+
+    amplitude: float = 0.4
+    """Peak value A on a marking [-]."""
+    sigma: float = 0.5
+    """Half-width of the ridge [m]."""
+    lines: tuple[float, ...] = (1.75,)
+    """Lateral positions of the markings between lanes [m] (the scenarios' two 3.5 m lanes)."""
+    n_params: int = 0
+
+    def __post_init__(self):
+        for name in ("amplitude", "sigma"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ParameterError(f"LaneLinePenalty.{name} must be finite and > 0, "
+                                     f"got {value!r}")
+        if not all(math.isfinite(y) for y in self.lines):
+            raise ParameterError(f"LaneLinePenalty.lines must be finite, got {self.lines!r}")
+
+    def build(self, xk, uk, obs_k, theta):
+        """Sum of the ridges at the AV's lateral position."""
+        total = 0.0 * xk[0]
+        for y_l in self.lines:
+            total += self.amplitude * ca.exp(-0.5 * ((xk[IY] - y_l) / self.sigma) ** 2)
+        return total
+
+
+@dataclass(frozen=True)
+class SumPenalty:
+    """The sum of parameter-free penalties (PF-MP: obstacle super-Gaussians + lane ridges)."""
+
+    terms: tuple
+    """The penalties to add; each must have ``n_params == 0``."""
+    n_params: int = 0
+
+    def __post_init__(self):
+        if any(int(t.n_params) != 0 for t in self.terms):
+            raise ParameterError("SumPenalty: every term must take no per-solve parameters")
+
+    def build(self, xk, uk, obs_k, theta):
+        """Sum of the terms' stage costs."""
+        total = 0.0 * xk[0]
+        for t in self.terms:
+            total += t.build(xk, uk, obs_k, theta)
+        return total
+
+
+# ---- MB-MP: moment-based (Cantelli) collision chance constraint -----------------------------
+def cantelli_kappa(risk: float) -> float:
+    """Cantelli factor ``sqrt((1 - Delta) / Delta)`` of a risk level Delta in (0, 1) [-]."""
+    if not 0.0 < risk < 1.0:
+        raise ParameterError(f"risk level must be in (0, 1), got {risk!r}")
+    return math.sqrt((1.0 - risk) / risk)
+
+
+def distance_moments(dX, dY, yaw, var, *, keepout=None, safe_distance: float = 2.0, xp=ca):
+    """First two moments of the collision function ``g`` for an uncertain obstacle position.
+
+    The obstacle position is Gaussian about its prediction with covariance
+    ``R(yaw) diag(var_long, var_lat) R(yaw)^T`` (along and across its heading); the AV position is
+    the (deterministic) plan. In the obstacle frame ``d = R^T (p - mean)``. With the circle of
+    radius R, ``g = |p - p_o|^2 - R^2``: ``E[g] = |d|^2 + tr S - R^2``,
+    ``Var[g] = 4 d^T S d + 2 tr S^2`` with ``S = diag(var_long, var_lat)``. With the elliptical
+    keep-out (semi-axes a, b in the obstacle frame), ``g = |d~|^2 - 1`` with
+    ``d~ = diag(1/a, 1/b) d`` and ``S = diag(var_long/a^2, var_lat/b^2)``, the same formulas with
+    R = 1 (Gaussian fourth moments; the odd cross moments vanish).
+
+    Args:
+        dX, dY: AV position minus the mean obstacle position (global frame) [m].
+        yaw: obstacle heading [rad].
+        var: (var_long, var_lat) obstacle position variances along and across its heading [m^2].
+        keepout: (a, b) semi-axes [m], or None for the circle.
+        safe_distance: R of the circle [m].
+        xp: ``casadi`` (symbols) or ``numpy`` (arrays).
+
+    Returns:
+        (E[g], Var[g]) [m^2 and m^4 for the circle; - for the keep-out].
+    """
+    var_long, var_lat = var
+    c, s = xp.cos(yaw), xp.sin(yaw)
+    dx, dy = c * dX + s * dY, -s * dX + c * dY
+    if keepout is None:
+        r2 = safe_distance**2
+    else:
+        a_k, b_k = keepout
+        dx, dy, r2 = dx / a_k, dy / b_k, 1.0
+        var_long, var_lat = var_long / a_k**2, var_lat / b_k**2
+    mean = dx * dx + dy * dy + var_long + var_lat - r2
+    var_g = 4.0 * (var_long * dx * dx + var_lat * dy * dy) + 2.0 * (var_long**2 + var_lat**2)
+    return mean, var_g
+
+
+def cantelli_clearance(dX, dY, yaw, var, *, risk: float, keepout=None,
+                       safe_distance: float = 2.0, xp=ca):
+    """Margin of the Cantelli chance constraint, >= 0 where ``P(g <= 0) <= risk`` is guaranteed.
+
+    Cantelli's inequality ``P(g <= E[g] - t) <= Var / (Var + t^2)`` with ``t = E[g]`` gives
+    ``P(collision) <= risk`` whenever ``E[g] >= kappa sqrt(Var[g])``, ``kappa`` from
+    :func:`cantelli_kappa`; a smaller risk level needs a larger mean margin (a smaller feasible
+    set). The margin ``E[g] - kappa sqrt(Var[g])`` is scaled to metres at first order (by
+    ``1/(2R)`` for the circle, ``b/2`` for the keep-out: ``|d~|^2 - 1 ~ 2 (|d~| - 1)``), so the
+    MPC's distance slack and its weights keep their meaning.
+
+    Args:
+        dX, dY, yaw, var, keepout, safe_distance, xp: as in :func:`distance_moments`.
+        risk: risk level Delta in (0, 1) [-].
+
+    Returns:
+        The margin [m]; the constraint is ``margin >= 0``.
+    """
+    kappa = cantelli_kappa(risk)
+    mean, var_g = distance_moments(dX, dY, yaw, var, keepout=keepout,
+                                   safe_distance=safe_distance, xp=xp)
+    scale = 0.5 / safe_distance if keepout is None else 0.5 * keepout[1]
+    return scale * (mean - kappa * xp.sqrt(var_g + 1e-12))

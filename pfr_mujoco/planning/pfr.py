@@ -109,11 +109,16 @@ class PFRPlanner:
         return plan, info
 
 
-PLANNERS = ("pfr",)
+PLANNERS = ("pfr", "pf_mp", "mb_mp")
+"""Planner names: PFR-BPPS and the paper's two baselines (method.md section 7)."""
 
 
 def make_planner(name: str, **kwargs):
-    """Planning module by name."""
+    """Planning module by name: "pfr", "pf_mp" or "mb_mp" (keyword arguments of its class)."""
     if name == "pfr":
         return PFRPlanner(**kwargs)
+    if name in ("pf_mp", "mb_mp"):
+        from .baselines import MBMPPlanner, PFMPPlanner  # baselines import this module
+
+        return (PFMPPlanner if name == "pf_mp" else MBMPPlanner)(**kwargs)
     raise ValueError(f"planner must be one of {', '.join(PLANNERS)}, got {name!r}")

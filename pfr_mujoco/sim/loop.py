@@ -294,7 +294,8 @@ class ClosedLoop:
                         trace.event(self.plant.time, "end", "run ended after the collision")
                         break
         except SimulationDiverged as exc:
-            if self.plant.collided:  # the crash into the kinematic obstacle, not a plant fault
+            if any(trace.samples["collided"]):  # after a (finite, sampled) crash into the kinematic
+                # obstacle: the end of the run, not a plant fault
                 trace.event(exc.time, "end", f"run ended after the collision: {exc}")
             else:
                 outcome.fault, outcome.message = "SIM_DIVERGED", str(exc)
