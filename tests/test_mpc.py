@@ -161,11 +161,23 @@ def test_nan_state_fails_cleanly_and_fallbacks_are_finite(planner):
         assert np.all(fallback.a_x**2 + fallback.a_y**2 <= (MU * G) ** 2 + TOL_FRICTION)
 
 
-def test_impossible_situation_returns_failure_without_raising(planner):
-    planner.reset()
-    plan = planner.solve([0.0, 10.0, 20.0, 0.0], [ONCOMING], v_ref=20.0)  # off the road
+def test_impossible_situation_returns_failure_without_raising():
+    hard = make(soft_bounds=False)
+    plan = hard.solve([0.0, 10.0, 20.0, 0.0], [ONCOMING], v_ref=20.0)  # off the road
     assert not plan.success and plan.status != "ok"
-    assert planner.solve(AV, v_ref=20.0).success  # and the planner recovers
+    assert hard.solve(AV, v_ref=20.0).success  # and the planner recovers
+
+
+def test_soft_bounds_plan_back_onto_the_road_from_outside(planner):
+    """A car already off the road (or sliding beyond the course limit) still gets a plan, and it
+    heads back inside: the soft rows cost, they do not make the problem infeasible."""
+    planner.reset()
+    y_hi = planner.params.road_y_max - VEH.width / 2
+    plan = planner.solve([0.0, y_hi + 1.0, 20.0, 3.0], v_ref=20.0)
+    assert plan.success, plan.status
+    assert plan.Y[-1] < y_hi + 0.05
+    assert plan.Y[-1] < plan.Y[1]
+    planner.reset()
 
 
 def test_shifted_by_one_step_is_the_tail_of_the_plan(planner):

@@ -117,6 +117,10 @@ class PlannerParams:
     """Quadratic weight of the distance slack [1/m^2]."""
     max_obstacles: int = 1
     """Number of obstacle slots in the NLP [-]."""
+    soft_bounds: bool = True
+    """Road edges and the course limit as exact-penalty soft constraints (one slack per stage,
+    weighted like the distance slack), so that a state already outside them (a car sliding off
+    its plan) still has a plan back; False: hard bounds, as in method.md (34) [ours]."""
     solver: str = "fatrop"
     """"fatrop" (default) or "ipopt"."""
     max_iter: int = 100
@@ -397,8 +401,9 @@ class PathPlanner:
         self.mu = validate_mu(mu)
         self.penalty = penalty if penalty is not None else NoPenalty()
         self.n_theta = int(self.penalty.n_params)
-        self.nu = 2 + self.params.max_obstacles
-        """Inputs per stage: a_x, a_y and one distance slack per obstacle slot."""
+        self.nu = 2 + self.params.max_obstacles + (1 if self.params.soft_bounds else 0)
+        """Inputs per stage: a_x, a_y, one distance slack per obstacle slot and (soft bounds)
+        one slack of the road and course rows."""
         self._a_max = self.mu * G
         self._build()
         self.reset()
@@ -428,9 +433,10 @@ class PathPlanner:
         p, T = self.params, self.params.dt
         n, no = p.horizon, p.max_obstacles
         n_pred = no * (n + 1) * N_OBS_FIELDS
-        P = ca.SX.sym("p", n_pred + no + self.n_theta + 2)
+        P = ca.SX.sym("p", n_pred + no + self.n_theta + 4)
         theta = P[n_pred + no:n_pred + no + self.n_theta]
-        y_ref, v_ref = P[-2], P[-1]
+        y_lo, y_hi, y_ref, v_ref = P[-4], P[-3], P[-2], P[-1]
+        soft = p.soft_bounds
         tan_psi = math.tan(p.psi_max)
         xs = [ca.SX.sym(f"x{k}", NX) for k in range(n + 1)]
         us = [ca.SX.sym(f"u{k}", self.nu) for k in range(n)]
@@ -446,9 +452,10 @@ class PathPlanner:
                 field_u = self.penalty.build(x, acc, self._obstacles_at(k, P), theta)
                 J += (p.c4 * field_u + p.w_y * (x[IY] - y_ref) ** 2
                       + p.q_v * (x[IVX] - v_ref) ** 2 + p.w_ydot * x[IVY] ** 2)
-                rows += [x[IVY] - tan_psi * x[IVX], -x[IVY] - tan_psi * x[IVX]]
-                lo += [-inf, -inf]
-                hi += [0.0, 0.0]
+                if not soft:
+                    rows += [x[IVY] - tan_psi * x[IVX], -x[IVY] - tan_psi * x[IVX]]
+                    lo += [-inf, -inf]
+                    hi += [0.0, 0.0]
             if k < n:
                 u = us[k]
                 w.append(u)
@@ -471,6 +478,14 @@ class PathPlanner:
                     lo.append(0.0)
                     hi.append(inf)
                     J += p.slack_linear * s + p.slack_quadratic * s * s
+                if soft:  # road edges and course limit of the next state, with slack sigma_k
+                    sig = u[2 + no]
+                    rows += [x_next[IY] - y_hi - sig, y_lo - x_next[IY] - sig,
+                             x_next[IVY] - tan_psi * x_next[IVX] - sig,
+                             -x_next[IVY] - tan_psi * x_next[IVX] - sig]
+                    lo += [-inf] * 4
+                    hi += [0.0] * 4
+                    J += p.slack_linear * sig + p.slack_quadratic * sig * sig
                 J += p.r_u * ca.sumsqr(a) + p.r_du * ca.sumsqr(a - x[IAX:IAY + 1]) / (T * T)
             g += rows
             lbg += lo
@@ -492,8 +507,8 @@ class PathPlanner:
         lbx, ubx = np.full(self._nw, -inf), np.full(self._nw, inf)
         for k in range(n):
             su = self._sl(k, "u")
-            lbx[su] = [p.a_x_min, -self._a_max] + [0.0] * no
-            ubx[su] = [p.a_x_max, self._a_max] + [inf] * no
+            lbx[su] = [p.a_x_min, -self._a_max] + [0.0] * (self.nu - 2)
+            ubx[su] = [p.a_x_max, self._a_max] + [inf] * (self.nu - 2)
         self._lbx, self._ubx = lbx, ubx
 
     def _clearance(self, X, Y, ob, xp=ca):
@@ -572,8 +587,9 @@ class PathPlanner:
     # ---- solving ---------------------------------------------------------------------------
     def parameters(self, obstacles: Sequence[ObstacleState | None] = (), *,
                    theta: Sequence[float] = (), y_ref: float = 0.0,
-                   v_ref: float = 0.0) -> np.ndarray:
-        """The NLP parameter vector: predicted obstacles, active flags, theta, y_ref, v_ref."""
+                   v_ref: float = 0.0, road: tuple[float, float] | None = None) -> np.ndarray:
+        """The NLP parameter vector: predicted obstacles, active flags, theta, the CG's road
+        bounds (soft-bound rows), y_ref, v_ref."""
         n, no = self.params.horizon, self.params.max_obstacles
         if len(obstacles) > no:
             raise ValueError(f"{len(obstacles)} obstacles given, the planner has {no} slots "
@@ -589,6 +605,7 @@ class PathPlanner:
             P[o:o + (n + 1) * N_OBS_FIELDS] = predict_obstacle(ob, times).ravel()
             P[self._n_pred + i] = 1.0
         P[self._n_pred + no:self._n_pred + no + self.n_theta] = theta
+        P[-4], P[-3] = self._road_bounds(road)
         P[-2], P[-1] = y_ref, v_ref
         return P
 
@@ -687,7 +704,7 @@ class PathPlanner:
             if theta is None:
                 raise ValueError(f"the penalty takes {self.n_theta} parameters: pass theta")
         v_ref = float(x0[IVX]) if v_ref is None else float(v_ref)
-        P = self.parameters(obstacles, theta=theta, y_ref=y_ref, v_ref=v_ref)
+        P = self.parameters(obstacles, theta=theta, y_ref=y_ref, v_ref=v_ref, road=road)
         if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(P))):
             return self._failed("non-finite input (state, obstacles or references)")
         y_lo, y_hi = self._road_bounds(road)
@@ -699,7 +716,11 @@ class PathPlanner:
         for k in range(1, n + 1):
             o = self._sl(k, "x").start
             lbx[o + IX], ubx[o + IX] = x0[IX] - reach, x0[IX] + reach
-            lbx[o + IY], ubx[o + IY] = y_lo, y_hi
+            if self.params.soft_bounds:  # loose box only; the road rows are soft
+                lbx[o + IY] = min(y_lo, x0[IY]) - reach
+                ubx[o + IY] = max(y_hi, x0[IY]) + reach
+            else:
+                lbx[o + IY], ubx[o + IY] = y_lo, y_hi
             lbx[o + IVX:o + NX] = -_V_BOX
             ubx[o + IVX:o + NX] = _V_BOX
         args = {"p": P, "lbx": lbx, "ubx": ubx, "lbg": self._lbg, "ubg": self._ubg}
@@ -762,7 +783,8 @@ class PathPlanner:
         n = self.params.horizon
         xs = np.array([w[self._sl(k, "x")] for k in range(n + 1)])
         us = np.array([w[self._sl(k, "u")] for k in range(n)])
-        return _plan_from(xs[:, :4], us[:, :2], self.params.dt, slack=us[:, 2:].copy(), **kw)
+        no = self.params.max_obstacles
+        return _plan_from(xs[:, :4], us[:, :2], self.params.dt, slack=us[:, 2:2 + no].copy(), **kw)
 
     def _failed(self, reason: str, elapsed: float = 0.0, iterations: int = 0) -> Plan:
         """A failure: every trajectory array NaN, the reason in ``status``."""
