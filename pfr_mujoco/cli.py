@@ -22,10 +22,10 @@ EXIT_INTERRUPTED = 130
 
 
 def _cmd_vehicle(args: argparse.Namespace) -> int:
-    from .vehicle import VehicleParams, validate_mu
+    from .vehicle import VehicleParams, parse_mu
 
     params = VehicleParams()
-    mu = validate_mu(args.mu)
+    mu = parse_mu(args.mu)
     summary = params.summary_json(mu)
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -37,9 +37,10 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
 
 def _cmd_maneuver(args: argparse.Namespace) -> int:
     from .maneuvers import run_maneuver
-    from .vehicle import VehicleParams
+    from .vehicle import VehicleParams, parse_mu
 
     amplitude = None if args.amplitude_deg is None else math.radians(args.amplitude_deg)
+    args.mu = parse_mu(args.mu)
     vehicle = VehicleParams()
     if args.tyre:
         vehicle = vehicle.replace(tyre=vehicle.tyre.__class__(law=args.tyre))
@@ -98,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("vehicle", help="print the vehicle parameter set (SI)")
     v.add_argument("--json", action="store_true", help="print JSON")
-    v.add_argument("--mu", type=float, default=0.85, help="road friction coefficient [-]")
+    v.add_argument("--mu", default="dry", help="road friction: a number or dry|wet|snow|ice")
     v.set_defaults(func=_cmd_vehicle)
 
     m = sub.add_parser("maneuver", help="open-loop handling manoeuvre on the MuJoCo plant")
@@ -106,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--speed-kmh", type=float, required=True, help="entry speed [km/h]")
     m.add_argument("--amplitude-deg", type=float, default=None,
                    help="road-wheel steer amplitude [deg] (steering wheel = 16 x this)")
-    m.add_argument("--mu", type=float, default=0.85, help="road friction coefficient [-]")
+    m.add_argument("--mu", default="dry",
+                   help="road friction: a number or dry (0.85) | wet (0.5) | snow (0.25) | ice (0.1)")
     m.add_argument("--tyre", choices=("fiala", "linear", "pacejka"), default=None, help="tyre law")
     m.add_argument("--trace", default=None, help="write the time trace to this CSV file")
     m.add_argument("--json", action="store_true", help="also print the summary as one JSON line")

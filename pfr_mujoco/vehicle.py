@@ -15,6 +15,23 @@ G = 9.81
 
 TYRE_LAWS = ("fiala", "linear", "pacejka")
 
+SURFACES = {"dry": 0.85, "wet": 0.5, "snow": 0.25, "ice": 0.1}
+"""Named road-friction presets (tyre-road mu) accepted wherever a command takes ``--mu``."""
+
+
+def parse_mu(text: str) -> float:
+    """A friction coefficient from a number or a preset name (dry, wet, snow, ice)."""
+    key = str(text).strip().lower()
+    if key in SURFACES:
+        return SURFACES[key]
+    try:
+        value = float(key)
+    except ValueError:
+        raise ParameterError(
+            f"mu must be a number in (0, 2] or one of {', '.join(SURFACES)}, got {text!r}"
+        ) from None
+    return validate_mu(value)
+
 
 class ParameterError(ValueError):
     """A physical parameter is out of its valid range. The message names the parameter."""
