@@ -90,6 +90,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from .compare import register as register_compare
+    from .sweep import register as register_sweep
     from .maneuvers import MANEUVERS
     from .planning.pfr import PLANNERS
 
@@ -130,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_check)
 
     register_compare(sub)
+    register_sweep(sub)
     return p
 
 
