@@ -89,10 +89,11 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .bench import register as register_bench
     from .compare import register as register_compare
-    from .sweep import register as register_sweep
     from .maneuvers import MANEUVERS
     from .planning.pfr import PLANNERS
+    from .sweep import register as register_sweep
 
     p = argparse.ArgumentParser(prog="pfr-mujoco", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"pfr-mujoco {__version__}")
@@ -132,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_compare(sub)
     register_sweep(sub)
+    register_bench(sub)
     return p
 
 
