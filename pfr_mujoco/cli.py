@@ -69,6 +69,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .sim.runner import OutputError, run_scenario, summary_line
 
+    import os
+
+    from .planning.mpc import JIT_ENV
+
+    if args.jit:
+        os.environ[JIT_ENV] = "1"
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-{args.planner}"
     print(f"running {args.scenario} with planner {args.planner} -> {out}/", file=sys.stderr)
     try:
@@ -124,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-record", action="store_true", help="do not write the Rerun recording")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key, e.g. --set ego.speed=25 (repeatable)")
+    r.add_argument("--jit", action="store_true",
+                   help="compile the planner's functions (about 2x faster solves; the first "
+                        "build of a configuration takes 10-30 s and is cached)")
     r.set_defaults(func=_cmd_run)
 
     c = sub.add_parser("check", help="recompute the verdict of a recording (run.rrd)")
@@ -138,6 +147,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import os
+
+    # The loop is single-threaded by design (one core per run, one run per core in sweeps):
+    # BLAS worker threads only spin on the tiny arrays of the hot path. Must precede numpy.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from .vehicle import ParameterError
 
     parser = build_parser()

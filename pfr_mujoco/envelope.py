@@ -112,6 +112,19 @@ class Envelope:
         vx = np.where(v_x >= self.v_min, v_x, np.nan)
         return np.arctan((self.b * np.abs(r) + self.vy_half_width(v_x)) / vx)
 
+    def scalar(self, v_x: float, v_y: float, r: float) -> tuple[float, float, float]:
+        """(rho, r_max, beta_max at r = 0) for one state, in plain floats (the loop's sampler);
+        NaN below v_min. Same formulas as :meth:`rho`, :meth:`r_max`, :meth:`beta_max`."""
+        if not v_x >= self.v_min:
+            return math.nan, math.nan, math.nan
+        fyf = self.eta_front * self.mu * self.fz_front
+        fyr = self.eta_rear * self.mu * self.fz_rear
+        L = self.wheelbase
+        r_max = min(fyf * L / (self.mass * self.b * v_x), fyr * L / (self.mass * self.a * v_x))
+        half = v_x * math.tan(self.alpha_sat_rear)
+        rho = max(abs(r) / r_max, abs(v_y - self.b * r) / half)
+        return rho, r_max, math.atan(half / v_x)
+
     def rho(self, v_x, v_y, r):
         """Envelope gauge rho = d/d0 (eqs 14-15), vectorised; NaN where v_x < v_min."""
         v_x, v_y, r = np.broadcast_arrays(

@@ -62,3 +62,15 @@ def test_lower_friction_shrinks_the_envelope():
 def test_bad_mu_refused(mu):
     with pytest.raises(ParameterError, match="mu"):
         Envelope.from_vehicle(VehicleParams(), mu=mu)
+
+
+@given(st.floats(-5, 60), st.floats(-5, 5), st.floats(-2, 2))
+def test_scalar_fast_path_equals_the_vectorised_forms(vx, vy, r):
+    env = Envelope.from_vehicle(VehicleParams(), mu=0.85)
+    rho, r_max, beta_max = env.scalar(vx, vy, r)
+    if vx < env.v_min:
+        assert math.isnan(rho) and math.isnan(r_max) and math.isnan(beta_max)
+        return
+    assert rho == pytest.approx(env.rho(vx, vy, r), rel=1e-12, abs=1e-15)
+    assert r_max == pytest.approx(float(env.r_max(vx)), rel=1e-12)
+    assert beta_max == pytest.approx(float(env.beta_max(vx)), rel=1e-12)

@@ -358,6 +358,16 @@ def braking_plan(state: Sequence[float], mu: float, params: PlannerParams) -> Pl
                       source="braking", slack=np.zeros((n, params.max_obstacles)))
 
 
+JIT_ENV = "PFR_MUJOCO_JIT"
+"""Set to "1" to build every planner with compiled functions (cached; see PlannerParams.jit)."""
+
+
+def default_jit_cache_dir() -> Path:
+    """Where compiled planners are cached: $PFR_MUJOCO_CACHE or ~/.cache/pfr_mujoco/jit."""
+    root = os.environ.get("PFR_MUJOCO_CACHE")
+    return Path(root) / "jit" if root else Path.home() / ".cache" / "pfr_mujoco" / "jit"
+
+
 @contextlib.contextmanager
 def _in_jit_workdir():
     """Run a CasADi JIT build or load inside ``<tmp>/pfr_mujoco_jit``.
@@ -395,7 +405,11 @@ class PathPlanner:
             mu: road friction of the friction circle [-].
             penalty: obstacle/field stage penalty; :class:`NoPenalty` when None.
         """
-        self.params = params if params is not None else PlannerParams()
+        params = params if params is not None else PlannerParams()
+        if os.environ.get(JIT_ENV) == "1" and not params.jit:
+            params = dataclasses.replace(params, jit=True, jit_cache_dir=params.jit_cache_dir
+                                         or str(default_jit_cache_dir()))
+        self.params = params
         self.params.validate()
         self.vehicle = vehicle
         self.mu = validate_mu(mu)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from ..geometry import box_clearance, box_corners
+from ..geometry import box_clearance, box_corners, rect_clearance
 from ..vehicle import ParameterError, VehicleParams, validate_mu
 from . import mjwarnings, names
 from .model import ObstacleGeometry, RoadGeometry, build_model
@@ -148,6 +148,11 @@ class Plant:
         self._brake_split = np.array([brake_f, brake_f, 1 - brake_f, 1 - brake_f]) / 2
         self._xfrc = np.zeros((4, 6))
         self._inv_fz0 = 1.0 / self._fz0
+        self._k_kappa = self._c_kappa0 * self._inv_fz0
+        self._k_alpha = self._c_alpha0 * self._inv_fz0
+        self._xfrc_all = d.xfrc_applied
+        self._qpos = d.qpos
+        self._empty = np.zeros(0)
         self._load_exponent = v.tyre.load_exponent
         self._v_low4 = np.full(4, v.tyre.v_low)
         self._r2 = v.wheel_radius**2
@@ -188,6 +193,7 @@ class Plant:
         self._steer_ctrl = 0.0
         self._wheel_torque = np.zeros(4)
         self._braking = False
+        self._torque_dirty = True
         for _ in range(int(round(0.5 / self.timestep))):
             self._step_once()
         self.obstacle_profile = profile
@@ -233,6 +239,7 @@ class Plant:
         self._steer_ctrl = 0.0
         self._wheel_torque = np.zeros(4)
         self._braking = False
+        self._torque_dirty = True
         self._force = np.zeros(4, dtype=complex)
         self._slip = np.zeros(4, dtype=complex)
         self.collided = False
@@ -261,6 +268,7 @@ class Plant:
         else:
             self._wheel_torque = max(wheel_torque, -v.max_brake_torque) * self._brake_split
             self._braking = True
+        self._torque_dirty = True
 
     # ---- the physics step ---------------------------------------------------------------
     def _move_obstacle(self, t: float) -> None:
@@ -292,20 +300,21 @@ class Plant:
         slip = (v_contact * ec) / v_den  # = -kappa + i tan(alpha)
 
         fz = self._fz
-        scale = fz * self._inv_fz0
-        if self._load_exponent != 1.0:
-            scale = np.maximum(scale, 0.0) ** self._load_exponent
-        c_kappa = self._c_kappa0 * scale
-        c_alpha = self._c_alpha0 * scale
+        if self._load_exponent == 1.0:  # stiffness proportional to load
+            c_kappa = self._k_kappa * fz
+            c_alpha = self._k_alpha * fz
+        else:
+            scale = np.maximum(fz * self._inv_fz0, 0.0) ** self._load_exponent
+            c_kappa = self._c_kappa0 * scale
+            c_alpha = self._c_alpha0 * scale
         demand = -(c_kappa * slip.real + 1j * (c_alpha * slip.imag))
         force, k_tan = self._law.combined(fz, demand, self.mu, c_alpha)
-        fw = force * e  # world-frame horizontal force
+        fw = force * e  # world-frame horizontal force Fx + i Fy
         xf = self._xfrc
-        xf[:, 0] = fw.real
-        xf[:, 1] = fw.imag
-        xf[:, 3] = hz * fw.imag  # moment about the hub of the force at the contact (0, 0, -hz)
-        xf[:, 4] = -hz * fw.real
-        d.xfrc_applied[self._wheel_body] = xf
+        xf[:, 0:2] = fw.view(np.float64).reshape(4, 2)
+        # Moment about the hub of the force at the contact (0, 0, -hz): (hz Fy, -hz Fx) = -i hz F.
+        xf[:, 3:5] = (fw * (-1j * hz)).view(np.float64).reshape(4, 2)
+        self._xfrc_all[self._wheel_body] = xf
 
         # Implicit wheel spin: damping R^2 dFx/dkappa / V integrated implicitly by implicitfast;
         # qfrc_passive was computed in mj_step1 with the previous damping: cancel that part.
@@ -316,13 +325,15 @@ class Plant:
         self._damping = new_damping
         if self._braking:
             self._ctrl_torque[:] = self._wheel_torque * np.tanh(omega * 2.0)  # opposes spin
-        else:
+        elif self._torque_dirty:
             self._ctrl_torque[:] = self._wheel_torque
+            self._torque_dirty = False
 
         # Steering actuator: saturated, rate-limited servo target.
         dq = self._steer_target - self._steer_ctrl
-        self._steer_ctrl += dq if -self._max_dq <= dq <= self._max_dq else math.copysign(self._max_dq, dq)
-        self._ctrl_steer[:] = self._steer_ctrl
+        if dq != 0.0:
+            self._steer_ctrl += dq if -self._max_dq <= dq <= self._max_dq else math.copysign(self._max_dq, dq)
+            self._ctrl_steer[:] = self._steer_ctrl
 
         # Aerodynamic drag on the chassis (horizontal, opposing the CG velocity).
         vx, vy = self._cg_vel[0], self._cg_vel[1]
@@ -365,22 +376,41 @@ class Plant:
     def time(self) -> float:
         return float(self.data.time)
 
-    def state(self) -> VehicleState:
-        """The ego vehicle's state now."""
+    def state(self, *, wheels: bool = True) -> VehicleState:
+        """The ego vehicle's state now.
+
+        Args:
+            wheels: also copy the per-wheel arrays (loads, slips, forces, speeds); the closed
+                loop reads only the scalars and passes False (the arrays are then empty).
+        """
         d = self.data
-        pos, xaxis, vel, angvel = self._sd_cg
+        (px, py, _), (xx, xy, _), (gvx, gvy, _), (_, _, wz) = self._sd_cg.tolist()
         # Acceleration of the total CG = horizontal external forces / m (flat road, frictionless
         # normal contacts): tyre forces of the last step plus drag.
-        f = self._xfrc[:, 0].sum() + self._xfrc_chassis[0], self._xfrc[:, 1].sum() + self._xfrc_chassis[1]
-        acc = (f[0] / self.vehicle.mass, f[1] / self.vehicle.mass)
-        yaw = math.atan2(xaxis[1], xaxis[0])
+        fx, fy = self._xfrc[:, 0:2].sum(axis=0).tolist()
+        m = self.vehicle.mass
+        acc = ((fx + self._xfrc_chassis[0]) / m, (fy + self._xfrc_chassis[1]) / m)
+        yaw = math.atan2(xy, xx)
         c, s = math.cos(yaw), math.sin(yaw)
-        vx = c * vel[0] + s * vel[1]
-        vy = -s * vel[0] + c * vel[1]
-        rot = d.xmat[self._chassis_body].reshape(3, 3)
-        roll = math.atan2(rot[2, 1], rot[2, 2])
-        pitch = -math.asin(max(-1.0, min(1.0, rot[2, 0])))
-        steer = float(np.mean(d.qpos[self._steer_qpos]))
+        vx = c * gvx + s * gvy
+        vy = -s * gvx + c * gvy
+        r20, r21, r22 = d.xmat[self._chassis_body][6:9].tolist()
+        roll = math.atan2(r21, r22)
+        pitch = -math.asin(max(-1.0, min(1.0, r20)))
+        q = self._qpos
+        steer = 0.5 * (q[self._steer_qpos[0]] + q[self._steer_qpos[1]])
+        if not wheels:
+            empty = self._empty
+            return VehicleState(
+                t=d.time, x=px, y=py, yaw=yaw, vx=vx, vy=vy, yaw_rate=wz,
+                sideslip=math.atan2(vy, vx) if math.hypot(vx, vy) > 0.5 else 0.0,
+                speed=math.hypot(gvx, gvy), ax=c * acc[0] + s * acc[1],
+                ay=-s * acc[0] + c * acc[1], steer=steer, roll=roll, pitch=pitch,
+                wheel_loads=empty, slip_angles=empty, slip_ratios=empty, tyre_forces=empty,
+                wheel_speeds=empty)
+        vel = (gvx, gvy)
+        pos = (px, py)
+        angvel = (0.0, 0.0, wz)
         return VehicleState(
             t=float(d.time), x=float(pos[0]), y=float(pos[1]), yaw=yaw,
             vx=vx, vy=vy, yaw_rate=float(angvel[2]),
@@ -408,9 +438,11 @@ class Plant:
         if obs is None:
             return math.inf, math.inf
         st = state or self.state()
-        g = self.obstacle_geometry
-        other = box_corners(obs.x, obs.y, obs.yaw, g.length, g.width)
-        return math.hypot(obs.x - st.x, obs.y - st.y), box_clearance(self.ego_box(st.x, st.y, st.yaw), other)
+        g, v = self.obstacle_geometry, self.vehicle
+        off = (v.a + v.front_overhang - (v.b + v.rear_overhang)) / 2  # body centre ahead of the CG
+        ego = (st.x + off * math.cos(st.yaw), st.y + off * math.sin(st.yaw), st.yaw, v.length, v.width)
+        clear = rect_clearance(ego, (obs.x, obs.y, obs.yaw, g.length, g.width))
+        return math.hypot(obs.x - st.x, obs.y - st.y), clear
 
     def energy(self) -> float:
         """Mechanical energy (kinetic + gravity + springs) [J]."""

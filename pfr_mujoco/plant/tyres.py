@@ -79,6 +79,9 @@ class FialaTyre(TyreLaw):
 
     name = "fiala"
 
+    def __init__(self):
+        self._ones: dict[tuple, np.ndarray] = {}  # constant arrays by shape (hot path)
+
     def curve(self, s, f_max, c_alpha):
         fm = np.maximum(f_max, _TINY)
         z = s / (3 * fm)
@@ -95,7 +98,9 @@ class FialaTyre(TyreLaw):
         # either side of full sliding (z = 1) and give F = 0 for Fz = 0.
         s = np.abs(demand)
         z = s / (3.0 * mu * fz + _TINY)
-        one = np.ones_like(z)
+        one = self._ones.get(z.shape)
+        if one is None:
+            one = self._ones[z.shape] = np.ones(z.shape)
         zc = np.minimum(z, one)
         zm = np.maximum(z, one)
         g = (zc * (zc * (1.0 / 3.0) - 1.0) + 1.0) / zm

@@ -195,7 +195,7 @@ class ClosedLoop:
         trace.plan_xy.append(np.stack([p.X, p.Y], axis=1))
 
     def _sample(self, trace: Trace, perception: Perception) -> None:
-        st = self.plant.state()
+        st = self.plant.state(wheels=False)
         obs = self.plant.obstacle_state()
         dist, clear = self.plant.clearance(st)
         ttc = math.inf
@@ -207,12 +207,11 @@ class ClosedLoop:
             if closing > 1e-6:
                 ttc = dist / closing
         vx = st.vx
-        env = self.envelope
+        rho, r_max, beta_max = self.envelope.scalar(vx, st.vy, st.yaw_rate)
         trace.add("samples", t=st.t, x=st.x, y=st.y, yaw=st.yaw, vx=vx, vy=st.vy,
                   yaw_rate=st.yaw_rate, sideslip=st.sideslip, speed=st.speed, ax=st.ax, ay=st.ay,
                   steer=st.steer, steer_cmd=self._steer_cmd, wheel_torque=self._torque,
-                  rho=float(env.rho(vx, st.vy, st.yaw_rate)),
-                  r_max=float(env.r_max(vx)), beta_max=float(env.beta_max(vx)),
+                  rho=rho, r_max=r_max, beta_max=beta_max,
                   obs_x=obs.x if obs else math.nan, obs_y=obs.y if obs else math.nan,
                   obs_yaw=obs.yaw if obs else math.nan, obs_vx=obs.vx if obs else math.nan,
                   obs_vy=obs.vy if obs else math.nan, distance=dist, clearance=clear, ttc=ttc,
@@ -256,7 +255,7 @@ class ClosedLoop:
         self._sample(trace, perception)
         try:
             for k in range(n_steps):
-                st = self.plant.state()
+                st = self.plant.state(wheels=False)
                 t = st.t
                 if k % self.n_plan == 0:
                     meas = perception.measure(t, st, self.plant.obstacle_state())
