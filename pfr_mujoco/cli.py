@@ -65,13 +65,11 @@ def _cmd_maneuver(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
-    from .sim.runner import OutputError, run_scenario, summary_line
-
-    import os
-
     from .planning.mpc import JIT_ENV
+    from .sim.runner import OutputError, run_scenario, summary_line
 
     if args.jit:
         os.environ[JIT_ENV] = "1"

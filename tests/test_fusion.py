@@ -85,8 +85,9 @@ def test_c0_in_unit_interval(t_c, u_s):
 @given(t1=t_cs, t2=t_cs, u1=u_ss, u2=u_ss)
 def test_c0_monotone(t1, t2, u1, u2):
     (t1, t2), (u1, u2) = sorted((t1, t2)), sorted((u1, u2))
-    assert fusion_weight(t2, u1) <= fusion_weight(t1, u1)  # non-increasing in t_c
-    assert fusion_weight(t1, u2) >= fusion_weight(t1, u1)  # non-decreasing in U_s
+    ulp = 1e-12  # the monotone table is interpolated bilinearly: rounding may move c0 by 1 ulp
+    assert fusion_weight(t2, u1) <= fusion_weight(t1, u1) + ulp  # non-increasing in t_c
+    assert fusion_weight(t1, u2) >= fusion_weight(t1, u1) - ulp  # non-decreasing in U_s
 
 
 def test_raw_mamdani_surface_is_monotone_within_bound():
