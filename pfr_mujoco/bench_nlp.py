@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .planning.mpc import _V_BOX, IVX, IX, IY, NX, ObstacleState, PathPlanner
+from .planning.mpc import IVX, IX, IY, NX, ObstacleState, PathPlanner
 from .planning.penalties import IAX, IAY, IVY, ObstacleStage
 from .planning.pfr import PFRPlanner
 
@@ -50,18 +50,7 @@ def obstacle_at(t: float) -> ObstacleState:
 
 def nlp_bounds(ref: PathPlanner, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The variable boxes of :meth:`PathPlanner.solve` for start state ``x0`` on :data:`ROAD`."""
-    n = ref.params.horizon
-    y_lo, y_hi = ref._road_bounds(ROAD)
-    lbx, ubx = ref._lbx.copy(), ref._ubx.copy()
-    lbx[ref._sl(0, "x")] = ubx[ref._sl(0, "x")] = x0
-    reach = n * ref.params.dt * (abs(x0[IVX]) + abs(x0[IVY]) + _V_BOX)
-    for k in range(1, n + 1):
-        o = ref._sl(k, "x").start
-        lbx[o + IX], ubx[o + IX] = x0[IX] - reach, x0[IX] + reach
-        lbx[o + IY], ubx[o + IY] = y_lo, y_hi
-        lbx[o + IVX:o + NX] = -_V_BOX
-        ubx[o + IVX:o + NX] = _V_BOX
-    return lbx, ubx
+    return ref.variable_bounds(x0, ROAD)
 
 
 def initial_guess(ref: PathPlanner, w_prev, x0, P, lbx, ubx) -> np.ndarray:

@@ -593,6 +593,31 @@ class PathPlanner:
             os.replace(part, path)  # atomic: concurrent builders never see half a file
             return solver
 
+    def variable_bounds(self, x0: np.ndarray, road: tuple[float, float] | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """The decision-variable boxes (lbx, ubx) of a solve from state ``x0`` (6-vector).
+
+        Stage 0 is pinned to ``x0``; loose boxes on every predicted state keep the
+        interior-point iterates finite (fatrop does not stop when an evaluation returns Inf/NaN)
+        and are never active in practice; with hard bounds the road edges are boxes on Y.
+        """
+        n = self.params.horizon
+        y_lo, y_hi = self._road_bounds(road)
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lbx[self._sl(0, "x")] = ubx[self._sl(0, "x")] = x0
+        reach = n * self.params.dt * (abs(x0[IVX]) + abs(x0[IVY]) + _V_BOX)
+        for k in range(1, n + 1):
+            o = self._sl(k, "x").start
+            lbx[o + IX], ubx[o + IX] = x0[IX] - reach, x0[IX] + reach
+            if self.params.soft_bounds:  # loose box only; the road rows are soft
+                lbx[o + IY] = min(y_lo, x0[IY]) - reach
+                ubx[o + IY] = max(y_hi, x0[IY]) + reach
+            else:
+                lbx[o + IY], ubx[o + IY] = y_lo, y_hi
+            lbx[o + IVX:o + NX] = -_V_BOX
+            ubx[o + IVX:o + NX] = _V_BOX
+        return lbx, ubx
+
     def _road_bounds(self, road: tuple[float, float] | None) -> tuple[float, float]:
         lo, hi = road if road is not None else (self.params.road_y_min, self.params.road_y_max)
         half = 0.5 * self.vehicle.width
@@ -702,7 +727,6 @@ class PathPlanner:
             :func:`braking_plan`). Consecutive calls are assumed one T apart (the warm start
             shifts by one stage); call :meth:`reset` otherwise.
         """
-        n = self.params.horizon
         s = np.asarray(state, dtype=float).ravel()
         if s.size not in (4, NX):
             raise ValueError(f"state must have 4 or 6 entries, got {s.size}")
@@ -722,21 +746,7 @@ class PathPlanner:
         if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(P))):
             return self._failed("non-finite input (state, obstacles or references)")
         y_lo, y_hi = self._road_bounds(road)
-        lbx, ubx = self._lbx.copy(), self._ubx.copy()
-        lbx[self._sl(0, "x")] = ubx[self._sl(0, "x")] = x0
-        # Loose boxes on every predicted state keep the interior-point iterates finite (fatrop
-        # does not stop when an evaluation returns Inf/NaN); they are never active in practice.
-        reach = n * self.params.dt * (abs(x0[IVX]) + abs(x0[IVY]) + _V_BOX)
-        for k in range(1, n + 1):
-            o = self._sl(k, "x").start
-            lbx[o + IX], ubx[o + IX] = x0[IX] - reach, x0[IX] + reach
-            if self.params.soft_bounds:  # loose box only; the road rows are soft
-                lbx[o + IY] = min(y_lo, x0[IY]) - reach
-                ubx[o + IY] = max(y_hi, x0[IY]) + reach
-            else:
-                lbx[o + IY], ubx[o + IY] = y_lo, y_hi
-            lbx[o + IVX:o + NX] = -_V_BOX
-            ubx[o + IVX:o + NX] = _V_BOX
+        lbx, ubx = self.variable_bounds(x0, road)
         args = {"p": P, "lbx": lbx, "ubx": ubx, "lbg": self._lbg, "ubg": self._ubg}
 
         def guess():  # inside the boxes, so that the first evaluations are finite
