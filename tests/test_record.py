@@ -218,10 +218,13 @@ def test_interrupted_run_leaves_a_verified_recording(tmp_path, monkeypatch):
 
 
 @pytest.mark.skipif(os.name != "posix", reason="SIGINT")
-def test_ctrl_c_on_the_command_line_leaves_a_verified_recording(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_on_the_command_line_leaves_a_verified_recording(tmp_path, sig):
     out = tmp_path / "run"
+    # long enough (60 s simulated) that the signal always lands mid-run
     cmd = [sys.executable, "-c", "import sys; from pfr_mujoco.cli import main; sys.exit(main())",
-           "run", str(PAPER1), "--out", str(out)]
+           "run", str(PAPER1), "--out", str(out), "--set", "sim.duration=60",
+           "--set", "road.length=1200"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 30.0
@@ -229,7 +232,7 @@ def test_ctrl_c_on_the_command_line_leaves_a_verified_recording(tmp_path):
             assert time.monotonic() < deadline
             time.sleep(0.05)
         time.sleep(1.0)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
         stdout, stderr = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
@@ -237,6 +240,8 @@ def test_ctrl_c_on_the_command_line_leaves_a_verified_recording(tmp_path):
     assert p.returncode == 130, stdout + stderr
     assert _verify(out / "run.rrd").returncode == 0
     assert check_recording(out / "run.rrd")["status"] == "INTERRUPTED"
+    verdict = json.loads((out / "verdict.json").read_text())
+    assert verdict["status"] == "INTERRUPTED" and 0.0 < verdict["sim_time_s"] < 60.0
 
 
 def test_abort_keeps_a_verifiable_part_file_that_check_refuses(tmp_path):

@@ -219,7 +219,8 @@ class ClosedLoop:
 
     # ---- the run ----------------------------------------------------------------------------
     def run(self, *, progress: Callable[[float, float], None] | None = None,
-            sink=None, seed: int | None = None) -> RunOutcome:
+            sink=None, seed: int | None = None,
+            should_stop: Callable[[], bool] | None = None) -> RunOutcome:
         """Run the scenario to its end (or to a fault / interruption) and return the trace.
 
         Args:
@@ -228,6 +229,8 @@ class ClosedLoop:
                 (its row, plan and events are in ``trace``; ``loop`` gives the planner, envelope,
                 plant and scenario). Finishing the sink is the caller's job.
             seed: overrides the scenario's seed.
+            should_stop: polled every tracker step; True ends the run as INTERRUPTED (the
+                runner's Ctrl-C / SIGTERM flag). A KeyboardInterrupt does the same.
         """
         sc = self.scenario
         seed = sc.seed if seed is None else seed
@@ -255,6 +258,8 @@ class ClosedLoop:
         self._sample(trace, perception)
         try:
             for k in range(n_steps):
+                if should_stop is not None and should_stop():
+                    raise KeyboardInterrupt
                 st = self.plant.state(wheels=False)
                 t = st.t
                 if k % self.n_plan == 0:

@@ -11,6 +11,7 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -99,29 +100,36 @@ def run_scenario(path, *, planner: str = "pfr", out: Path | None = None,
         if progress and sys.stderr.isatty():
             print(f"\r{sc.name} [{planner}] t = {t:5.1f} / {t_end:.1f} s", end="", file=sys.stderr)
 
-    old_term = signal.getsignal(signal.SIGTERM)
+    # Ctrl-C and SIGTERM only raise a flag that the loop reads every tracker step: an exception
+    # raised inside a solver call could be swallowed by the solver (CasADi turns it into a
+    # failed solve), so the run would go on.
+    stop = threading.Event()
+    old_handlers = {}
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
+    def on_signal(signum, frame):
+        stop.set()
 
-    try:
-        signal.signal(signal.SIGTERM, on_term)
-    except ValueError:  # not in the main thread
-        old_term = None
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            if signal.getsignal(sig) is signal.SIG_IGN:
+                continue  # ignored on purpose (a sweep's worker: its parent decides)
+            old_handlers[sig] = signal.signal(sig, on_signal)
+        except ValueError:  # not in the main thread: KeyboardInterrupt still ends the run
+            break
     recorder = None
     if record and out_dir is not None:
         from ..record.recorder import Recorder  # only record/ imports rerun
 
         recorder = Recorder(out_dir / "run.rrd", scenario=sc, planner=planner)
     try:
-        outcome = loop.run(progress=on_progress, sink=recorder)
+        outcome = loop.run(progress=on_progress, sink=recorder, should_stop=stop.is_set)
     except BaseException as exc:
         if recorder is not None:
             recorder.abort(reason=f"{type(exc).__name__}: {exc}")
         raise
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
         if progress and sys.stderr.isatty():
             print(file=sys.stderr)
     verdict = verdict_from_trace(outcome.trace, safe_distance=sc.checks.safe_distance,
