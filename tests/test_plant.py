@@ -241,3 +241,45 @@ def test_collision_with_obstacle_is_a_real_contact():
     assert clearance < 0.05
     # gap: 30 m - 2.4 m (half obstacle) - 2.1 m (a + front overhang) = 25.5 m at 15 m/s
     assert 1.65 < p.collision_time < 1.75
+
+
+def test_compiled_kernel_equals_the_numpy_path_at_every_step():
+    """The compiled Fiala applier and the numpy reference give the same forces and damping on the
+    same MuJoCo state, through a manoeuvre that spins the car."""
+    import mujoco
+
+    p = Plant(V, mu=0.85, ego_speed=120 / 3.6)
+    assert p._kernel is not None, "numba kernel expected for the default tyre"
+    m, d = p.model, p.data
+    worst = 0.0
+    max_beta = 0.0
+    for k in range(3000):
+        steer = math.radians(16.9) * math.sin(2 * math.pi * 0.7 * k * 1e-3)
+        p.set_commands(steer=steer, wheel_torque=-2000.0 if k > 2000 else 0.0)
+        if k % 7 == 0:
+            mujoco.mj_step1(m, d)
+            saved = (d.xfrc_applied.copy(), d.qfrc_applied.copy(), m.dof_damping.copy(),
+                     p._damping.copy(), d.ctrl.copy())
+            p._step_kernel()
+            out_k = (d.xfrc_applied.copy(), d.qfrc_applied.copy(), m.dof_damping.copy(), p._force)
+            d.xfrc_applied[:], d.qfrc_applied[:], m.dof_damping[:] = saved[0], saved[1], saved[2]
+            p._damping, d.ctrl[:] = saved[3], saved[4]
+            p._step_numpy()
+            out_n = (d.xfrc_applied.copy(), d.qfrc_applied.copy(), m.dof_damping.copy(), p._force_np)
+            for a, b in zip(out_k, out_n, strict=True):
+                scale = max(1.0, float(np.max(np.abs(b))))
+                worst = max(worst, float(np.max(np.abs(a - b))) / scale)
+            mujoco.mj_step2(m, d)
+            p._fz = p._sd_load.copy()
+        else:
+            p.step(1)
+        max_beta = max(max_beta, abs(p.state(wheels=False).sideslip))
+    assert worst < 1e-12
+    assert max_beta > math.radians(10)  # deep in the nonlinear range: saturation was covered
+
+
+def test_numpy_path_gives_the_same_manoeuvre():
+    a = run_maneuver("step_steer", speed=20.0, amplitude=math.radians(1.0))
+    vehicle = V.replace(tyre=V.tyre.__class__(load_exponent=1.0 - 1e-15))  # forces the numpy path
+    b = run_maneuver("step_steer", speed=20.0, amplitude=math.radians(1.0), vehicle=vehicle)
+    np.testing.assert_allclose(a.trace["yaw_rate"], b.trace["yaw_rate"], rtol=1e-6, atol=1e-9)

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..geometry import box_clearance, box_corners, rect_clearance
 from ..vehicle import ParameterError, VehicleParams, validate_mu
-from . import mjwarnings, names
+from . import fast_fiala, mjwarnings, names
 from .model import ObstacleGeometry, RoadGeometry, build_model
 from .obstacle import ObstacleProfile, ObstacleState
 from .tyres import make_tyre_law
@@ -71,6 +71,7 @@ class Plant:
         obstacle: obstacle box; ``obstacle_profile`` its scripted motion (None: parked far away).
         ego_pose: initial (X, Y, yaw) of the ego CG [m, m, rad].
         ego_speed: initial forward speed [m/s].
+        compiled: use the compiled Fiala kernel when it applies (False: the numpy path).
     """
 
     def __init__(
@@ -84,6 +85,7 @@ class Plant:
         obstacle_profile: ObstacleProfile | None = None,
         ego_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         ego_speed: float = 0.0,
+        compiled: bool = True,
     ):
         vehicle.validate()
         self.mu = validate_mu(mu)
@@ -92,6 +94,7 @@ class Plant:
         if not (math.isfinite(ego_speed) and ego_speed >= 0):
             raise ParameterError(f"ego.speed must be a finite number >= 0, got {ego_speed!r}")
         mjwarnings.install()
+        self._use_kernel = compiled
         self.vehicle = vehicle
         self.timestep = timestep
         self.road = road or RoadGeometry()
@@ -153,6 +156,12 @@ class Plant:
         self._xfrc_all = d.xfrc_applied
         self._qpos = d.qpos
         self._empty = np.zeros(0)
+        # The compiled kernel serves the default (Fiala, load-proportional stiffness).
+        use_kernel = (fast_fiala.apply is not None and v.tyre.law == "fiala"
+                      and v.tyre.load_exponent == 1.0 and self._use_kernel)
+        self._kernel = fast_fiala.apply if use_kernel else None
+        self._kbuf = np.zeros((5, 4))  # force re/im, slip re/im, spin speeds of the last step
+        self._damping = np.zeros(4)
         self._load_exponent = v.tyre.load_exponent
         self._v_low4 = np.full(4, v.tyre.v_low)
         self._r2 = v.wheel_radius**2
@@ -240,8 +249,9 @@ class Plant:
         self._wheel_torque = np.zeros(4)
         self._braking = False
         self._torque_dirty = True
-        self._force = np.zeros(4, dtype=complex)
-        self._slip = np.zeros(4, dtype=complex)
+        self._force_np = np.zeros(4, dtype=complex)
+        self._slip_np = np.zeros(4, dtype=complex)
+        self._kbuf[:] = 0.0
         self.collided = False
         self.collision_time: float | None = None
         self.warnings: list[str] = []
@@ -287,6 +297,59 @@ class Plant:
         if self.obstacle_profile is not None:
             self._move_obstacle(d.time)
         mujoco.mj_step1(m, d)
+        if self._kernel is not None:
+            self._step_kernel()
+        else:
+            self._step_numpy()
+
+        # Steering actuator: saturated, rate-limited servo target.
+        dq = self._steer_target - self._steer_ctrl
+        if dq != 0.0:
+            self._steer_ctrl += dq if -self._max_dq <= dq <= self._max_dq else math.copysign(self._max_dq, dq)
+            self._ctrl_steer[:] = self._steer_ctrl
+
+        # Aerodynamic drag on the chassis (horizontal, opposing the CG velocity).
+        vx, vy = self._cg_vel[0], self._cg_vel[1]
+        k = -self._drag * math.hypot(vx, vy)
+        self._xfrc_chassis[0] = k * vx
+        self._xfrc_chassis[1] = k * vy
+
+        mujoco.mj_step2(m, d)
+        self._fz = self._sd_load.copy()
+        if d.ncon > 4 and not self.collided:
+            self._scan_contacts()
+
+    def _step_kernel(self) -> None:
+        """Tyre forces by the compiled Fiala kernel (same formulas as :meth:`_step_numpy`)."""
+        fz = self._fz
+        self._fz_used = fz
+        b = self._kbuf
+        self._kernel(self._sd_axle, self._sd_pos, self._sd_lin, self._sd_ang, fz, self._k_kappa,
+                     self._k_alpha, self.mu, self._v_low4[0], self._r2, self._wheel_body,
+                     self._spin_dof, self._xfrc_all, self._qvel, self._qfrc_applied,
+                     self._dof_damping, self._damping, b[0], b[1], b[2], b[3], b[4])
+        if self._braking:
+            self._ctrl_torque[:] = self._wheel_torque * np.tanh(b[4] * 2.0)  # opposes spin
+        elif self._torque_dirty:
+            self._ctrl_torque[:] = self._wheel_torque
+            self._torque_dirty = False
+
+    @property
+    def _force(self) -> np.ndarray:
+        """Tyre forces Fx + i Fy of the last step (tyre frame) [N]."""
+        if self._kernel is not None:
+            return self._kbuf[0] + 1j * self._kbuf[1]
+        return self._force_np
+
+    @property
+    def _slip(self) -> np.ndarray:
+        """Slips -kappa + i tan(alpha) of the last step [-]."""
+        if self._kernel is not None:
+            return self._kbuf[2] + 1j * self._kbuf[3]
+        return self._slip_np
+
+    def _step_numpy(self) -> None:
+        """Tyre forces by vectorised numpy operations (any tyre law; the reference path)."""
 
         # Planar vectors as complex numbers x + iy (views into sensordata, see _bind).
         # Tyre heading e = axle x z = -i * axle (horizontal road, z up).
@@ -328,25 +391,8 @@ class Plant:
         elif self._torque_dirty:
             self._ctrl_torque[:] = self._wheel_torque
             self._torque_dirty = False
-
-        # Steering actuator: saturated, rate-limited servo target.
-        dq = self._steer_target - self._steer_ctrl
-        if dq != 0.0:
-            self._steer_ctrl += dq if -self._max_dq <= dq <= self._max_dq else math.copysign(self._max_dq, dq)
-            self._ctrl_steer[:] = self._steer_ctrl
-
-        # Aerodynamic drag on the chassis (horizontal, opposing the CG velocity).
-        vx, vy = self._cg_vel[0], self._cg_vel[1]
-        k = -self._drag * math.hypot(vx, vy)
-        self._xfrc_chassis[0] = k * vx
-        self._xfrc_chassis[1] = k * vy
-
-        mujoco.mj_step2(m, d)
         self._fz_used = fz
-        self._fz = self._sd_load.copy()
-        self._force, self._slip = force, slip
-        if d.ncon > 4 and not self.collided:
-            self._scan_contacts()
+        self._force_np, self._slip_np = force, slip
 
     def _scan_contacts(self) -> None:
         """Latch a collision when any ego geom touches the obstacle geom."""
@@ -387,7 +433,7 @@ class Plant:
         (px, py, _), (xx, xy, _), (gvx, gvy, _), (_, _, wz) = self._sd_cg.tolist()
         # Acceleration of the total CG = horizontal external forces / m (flat road, frictionless
         # normal contacts): tyre forces of the last step plus drag.
-        fx, fy = self._xfrc[:, 0:2].sum(axis=0).tolist()
+        fx, fy = self._xfrc_all[self._wheel_body, 0:2].sum(axis=0).tolist()
         m = self.vehicle.mass
         acc = ((fx + self._xfrc_chassis[0]) / m, (fy + self._xfrc_chassis[1]) / m)
         yaw = math.atan2(xy, xx)
