@@ -1,4 +1,4 @@
-"""Command line: ``pfr-mujoco run | check | compare | maneuver | vehicle | bench``.
+"""Command line: ``pfr-mujoco run | check | compare | sweep | bench | maneuver | vehicle``.
 
 Exit codes: 0 pass, 1 verdict failure, 2 invalid input, 3 simulation/solver fault, 4 I/O error,
 130 interrupted.
