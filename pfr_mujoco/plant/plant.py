@@ -163,6 +163,7 @@ class Plant:
         self._kbuf = np.zeros((5, 4))  # force re/im, slip re/im, spin speeds of the last step
         self._damping = np.zeros(4)
         self._load_exponent = v.tyre.load_exponent
+        self._v_low = float(v.tyre.v_low)
         self._v_low4 = np.full(4, v.tyre.v_low)
         self._r2 = v.wheel_radius**2
         self._max_dq = v.max_steer_rate * self.timestep
@@ -220,11 +221,15 @@ class Plant:
                 f"({self.ego_pose[0]:.2f}, {self.ego_pose[1]:.2f}) m)"
             )
 
+    def ego_rect(self, x: float, y: float, yaw: float) -> tuple[float, float, float, float, float]:
+        """The ego body box (cx, cy, yaw, length, width) for CG position (x, y) and heading yaw."""
+        v = self.vehicle
+        off = (v.a + v.front_overhang - (v.b + v.rear_overhang)) / 2  # body centre ahead of the CG
+        return (x + off * math.cos(yaw), y + off * math.sin(yaw), yaw, v.length, v.width)
+
     def ego_box(self, x: float, y: float, yaw: float) -> np.ndarray:
         """Corners of the ego body box for CG position (x, y) and heading yaw."""
-        v = self.vehicle
-        off = (v.a + v.front_overhang - (v.b + v.rear_overhang)) / 2
-        return box_corners(x + off * math.cos(yaw), y + off * math.sin(yaw), yaw, v.length, v.width)
+        return box_corners(*self.ego_rect(x, y, yaw))
 
     def reset(self) -> None:
         """Back to the initial state: settled car at ego_pose rolling at ego_speed."""
@@ -325,7 +330,7 @@ class Plant:
         self._fz_used = fz
         b = self._kbuf
         self._kernel(self._sd_axle, self._sd_pos, self._sd_lin, self._sd_ang, fz, self._k_kappa,
-                     self._k_alpha, self.mu, self._v_low4[0], self._r2, self._wheel_body,
+                     self._k_alpha, self.mu, self._v_low, self._r2, self._wheel_body,
                      self._spin_dof, self._xfrc_all, self._qvel, self._qfrc_applied,
                      self._dof_damping, self._damping, b[0], b[1], b[2], b[3], b[4])
         if self._braking:
@@ -445,32 +450,21 @@ class Plant:
         pitch = -math.asin(max(-1.0, min(1.0, r20)))
         q = self._qpos
         steer = 0.5 * (q[self._steer_qpos[0]] + q[self._steer_qpos[1]])
-        if not wheels:
-            empty = self._empty
-            return VehicleState(
-                t=d.time, x=px, y=py, yaw=yaw, vx=vx, vy=vy, yaw_rate=wz,
-                sideslip=math.atan2(vy, vx) if math.hypot(vx, vy) > 0.5 else 0.0,
-                speed=math.hypot(gvx, gvy), ax=c * acc[0] + s * acc[1],
-                ay=-s * acc[0] + c * acc[1], steer=steer, roll=roll, pitch=pitch,
-                wheel_loads=empty, slip_angles=empty, slip_ratios=empty, tyre_forces=empty,
-                wheel_speeds=empty)
-        vel = (gvx, gvy)
-        pos = (px, py)
-        angvel = (0.0, 0.0, wz)
+        if wheels:
+            force, slip = self._force, self._slip
+            per_wheel = {"wheel_loads": self._fz.copy(), "slip_angles": np.arctan(slip.imag),
+                         "slip_ratios": -slip.real,
+                         "tyre_forces": np.stack([force.real, force.imag], axis=1),
+                         "wheel_speeds": d.qvel[self._spin_dof].copy()}
+        else:
+            per_wheel = dict.fromkeys(("wheel_loads", "slip_angles", "slip_ratios", "tyre_forces",
+                                       "wheel_speeds"), self._empty)
         return VehicleState(
-            t=float(d.time), x=float(pos[0]), y=float(pos[1]), yaw=yaw,
-            vx=vx, vy=vy, yaw_rate=float(angvel[2]),
+            t=d.time, x=px, y=py, yaw=yaw, vx=vx, vy=vy, yaw_rate=wz,
             # sideslip is undefined at standstill: 0 below 0.5 m/s
             sideslip=math.atan2(vy, vx) if math.hypot(vx, vy) > 0.5 else 0.0,
-            speed=math.hypot(vel[0], vel[1]),
-            ax=c * acc[0] + s * acc[1], ay=-s * acc[0] + c * acc[1],
-            steer=steer, roll=roll, pitch=pitch,
-            wheel_loads=self._fz.copy(),
-            slip_angles=np.arctan(self._slip.imag),
-            slip_ratios=-self._slip.real,
-            tyre_forces=np.stack([self._force.real, self._force.imag], axis=1),
-            wheel_speeds=d.qvel[self._spin_dof].copy(),
-        )
+            speed=math.hypot(gvx, gvy), ax=c * acc[0] + s * acc[1], ay=-s * acc[0] + c * acc[1],
+            steer=steer, roll=roll, pitch=pitch, **per_wheel)
 
     def obstacle_state(self) -> ObstacleState | None:
         """The obstacle's state now (None when there is no obstacle)."""
@@ -478,16 +472,19 @@ class Plant:
             return None
         return self.obstacle_profile.state(float(self.data.time))
 
-    def clearance(self, state: VehicleState | None = None) -> tuple[float, float]:
-        """(centre distance, box-to-box clearance) to the obstacle [m]; inf without one."""
-        obs = self.obstacle_state()
+    def clearance(self, state: VehicleState | None = None,
+                  obstacle: ObstacleState | None = None) -> tuple[float, float]:
+        """(centre distance, box-to-box clearance) to the obstacle [m]; inf without one.
+
+        ``state`` and ``obstacle`` default to the current ones (pass them when already at hand).
+        """
+        obs = obstacle if obstacle is not None else self.obstacle_state()
         if obs is None:
             return math.inf, math.inf
         st = state or self.state()
-        g, v = self.obstacle_geometry, self.vehicle
-        off = (v.a + v.front_overhang - (v.b + v.rear_overhang)) / 2  # body centre ahead of the CG
-        ego = (st.x + off * math.cos(st.yaw), st.y + off * math.sin(st.yaw), st.yaw, v.length, v.width)
-        clear = rect_clearance(ego, (obs.x, obs.y, obs.yaw, g.length, g.width))
+        g = self.obstacle_geometry
+        clear = rect_clearance(self.ego_rect(st.x, st.y, st.yaw),
+                               (obs.x, obs.y, obs.yaw, g.length, g.width))
         return math.hypot(obs.x - st.x, obs.y - st.y), clear
 
     def energy(self) -> float:

@@ -197,7 +197,7 @@ class ClosedLoop:
     def _sample(self, trace: Trace, perception: Perception) -> None:
         st = self.plant.state(wheels=False)
         obs = self.plant.obstacle_state()
-        dist, clear = self.plant.clearance(st)
+        dist, clear = self.plant.clearance(st, obs)
         ttc = math.inf
         if obs is not None:
             c, s = math.cos(st.yaw), math.sin(st.yaw)
