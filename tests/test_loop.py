@@ -162,3 +162,11 @@ def test_random_solver_faults_keep_commands_finite_and_bounded(failures):
         run = run + 1 if k in failures else 0
         if run > 3:
             assert source == "braking"
+
+
+def test_a_reused_loop_repeats_its_run_bit_for_bit():
+    """Reset really resets: plant, tracker (a fresh OSQP workspace), planner, speed loop."""
+    loop = _loop(["sim.duration=1.5"])
+    a = loop.run().trace
+    b = loop.run().trace
+    assert a.equals(b)

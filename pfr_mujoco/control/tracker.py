@@ -276,8 +276,6 @@ class PathTracker:
         self._lower[nd + N:], self._upper[nd + N:] = -self.max_rate, self.max_rate
         self.model = ZohTable(vehicle, dt=params.dt, v_min=params.min_speed,
                               v_max=params.table_max_speed, ratio=params.table_speed_ratio)
-        self._solver = osqp.OSQP()
-        self._setup(v_x=20.0)
         self.reset()
 
     # ---- QP structure -------------------------------------------------------------------
@@ -383,6 +381,11 @@ class PathTracker:
         self._z = self._y = None  # last primal / dual solution, for the shifted warm start
         self._last_cmd = 0.0
         self._last_ax = 0.0
+        # A fresh OSQP workspace: OSQP adapts rho and keeps its iterates and factorisation, so
+        # only a new set-up makes a reset tracker repeat a run bit for bit. Once per run; every
+        # step only updates.
+        self._solver = osqp.OSQP()
+        self._setup(v_x=20.0)
         self._solver.warm_start(x=np.zeros(self._n), y=np.zeros(self._m))
 
     def step(self, state: VehicleStateLike, ref: ReferencePath) -> TrackerOutput:
